@@ -1,0 +1,1 @@
+"""REST backend (FastAPI): runs as jobs, session store, uploads, auth, executors."""
