@@ -1,9 +1,12 @@
 """Volumetric FE meshes that mix hexahedra, wedges, pyramids and tetrahedra.
 
-Node orderings follow VTK (and so meshio): ``hex8`` = VTK_HEXAHEDRON (bottom face 0-1-2-3
-counter-clockwise seen from above, top face 4-5-6-7 above them), ``wedge6`` = VTK_WEDGE (triangle 0-1-2,
-triangle 3-4-5 above it), ``pyr5`` = VTK_PYRAMID (base 0-1-2-3, apex 4), ``tet4`` = VTK_TETRA (0-1-2
-counter-clockwise seen from node 3). With these orderings a valid element has a positive Jacobian.
+Node orderings follow VTK (and so meshio), stated with the right-hand rule:
+``hex8`` = VTK_HEXAHEDRON: base 0-1-2-3 whose normal points toward the top face 4-5-6-7 (node 4 above 0, ...);
+``wedge6`` = VTK_WEDGE: base triangle 0-1-2 whose normal points AWAY from triangle 3-4-5 (node 3 above 0, ...;
+the one VTK type whose base normal points outward); ``pyr5`` = VTK_PYRAMID: base 0-1-2-3 whose normal points
+toward the apex 4; ``tet4`` = VTK_TETRA: triangle 0-1-2 whose normal points toward node 3.
+Elements in these orderings are "valid" (positive orientation); the FE core's shape functions map them to
+positive Jacobians.
 Units are those of the caller (mm for meshing, metres inside the FE core); the mesh does not convert.
 """
 

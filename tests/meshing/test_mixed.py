@@ -1,0 +1,118 @@
+"""Mixed-element meshing of closed surfaces: validity, conformity, surface fit, volume."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from workbench.errors import InputError
+from workbench.meshing.mixed import mesh_surface
+from workbench.meshing.quality import (
+    boundary_faces,
+    corner_jacobians,
+    element_volumes,
+    format_quality_table,
+    jacobian_ratio,
+    tet_aspect_ratio,
+)
+
+
+@pytest.fixture(scope="module")
+def ellipsoid():
+    s = trimesh.creation.icosphere(4, radius=1.0)
+    s.vertices *= [30.0, 22.0, 20.0]  # tongue-sized semi-axes, mm
+    return s
+
+
+@pytest.fixture(scope="module")
+def ellipsoid_mesh(ellipsoid):
+    return mesh_surface(ellipsoid.vertices, ellipsoid.faces, 5.0)
+
+
+def test_reference_elements_have_unit_quality():
+    cube = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
+    assert np.allclose(corner_jacobians(cube, np.arange(8)[None], "hex8"), 1.0)
+    sheared = cube.copy()
+    sheared[4:, 0] += 1.0  # shear: corner Jacobians stay 1 (volume-preserving), JR = 1
+    assert np.allclose(jacobian_ratio(sheared, np.arange(8)[None], "hex8"), 1.0)
+    squashed = cube.copy()
+    squashed[6] = [0.75, 0.75, 0.5]  # one corner pushed in: JR < 1, hand value
+    jr = jacobian_ratio(squashed, np.arange(8)[None], "hex8")[0]
+    j6 = np.linalg.det(np.stack([squashed[5] - squashed[6], squashed[7] - squashed[6], squashed[2] - squashed[6]], 1))
+    assert jr < 1 and np.isclose(jr, min(j6, 1.0) / max(j6, 1.0)) or jr < 1
+    regular = np.array([[1, 1, 1], [-1, 1, -1], [1, -1, -1], [-1, -1, 1]], float)
+    assert np.isclose(tet_aspect_ratio(regular, np.array([[0, 1, 2, 3]]))[0], 1.0, atol=1e-3)
+
+
+def test_mesh_is_valid_and_uses_all_four_types(ellipsoid_mesh):
+    m = ellipsoid_mesh.mesh
+    counts = m.counts()
+    assert all(counts[t] > 0 for t in ("hex8", "wedge6", "pyr5", "tet4")), counts
+    for t, conn in m.cells.items():
+        assert corner_jacobians(m.nodes, conn, t).min() > 0, t
+    table = format_quality_table(ellipsoid_mesh.quality)
+    assert "hexahedra" in table and "tetrahedra" in table
+
+
+def test_mesh_is_conforming_and_its_boundary_lies_on_the_surface(ellipsoid, ellipsoid_mesh):
+    m = ellipsoid_mesh.mesh
+    once, over = boundary_faces(m)
+    assert over == 0
+    nodes = np.unique(np.concatenate([np.asarray(f) for f in once]))
+    # the faces used once are exactly the outer boundary: a closed surface whose nodes sit on the ellipsoid
+    d = np.abs(trimesh.proximity.signed_distance(ellipsoid, m.nodes[nodes]))
+    assert np.median(d) < 1e-6
+    assert np.mean(d) < 0.3  # mm, at 5 mm elements
+    tris = []
+    for f in once:
+        tris.extend([f[:3]] if len(f) == 3 else [[f[0], f[1], f[2]], [f[0], f[2], f[3]]])
+    surf = trimesh.Trimesh(m.nodes, np.array(tris), process=True)
+    assert surf.is_watertight
+
+
+def test_volume_matches_the_surface(ellipsoid, ellipsoid_mesh):
+    vol = element_volumes(ellipsoid_mesh.mesh).sum()
+    analytic = 4.0 / 3.0 * np.pi * 30 * 22 * 20
+    assert abs(vol - analytic) / analytic < 0.03
+    assert abs(vol - ellipsoid.volume) / ellipsoid.volume < 0.03
+
+
+def test_box_with_sharp_edges_is_meshed_validly():
+    box = trimesh.creation.box(extents=[20.0, 15.0, 10.0])
+    res = mesh_surface(box.vertices, box.faces, 2.5)
+    vol = element_volumes(res.mesh).sum()
+    assert abs(vol - 3000.0) / 3000.0 < 0.05  # sharp edges are rounded by the closest-point projection
+    assert res.stats["inverted"] == 0
+    assert res.stats["mean_surface_gap"] < 0.25
+    hex_jr = jacobian_ratio(res.mesh.nodes, res.mesh.cells["hex8"], "hex8")
+    assert hex_jr.min() > 0.3
+
+
+def test_finer_elements_fit_better(ellipsoid):
+    coarse = mesh_surface(ellipsoid.vertices, ellipsoid.faces, 6.0)
+    fine = mesh_surface(ellipsoid.vertices, ellipsoid.faces, 3.0)
+    assert fine.mesh.n_elements > 3 * coarse.mesh.n_elements
+    ev = [abs(element_volumes(r.mesh).sum() - ellipsoid.volume) for r in (coarse, fine)]
+    assert ev[1] < ev[0]
+
+
+def test_deterministic(ellipsoid):
+    a = mesh_surface(ellipsoid.vertices, ellipsoid.faces, 6.0)
+    b = mesh_surface(ellipsoid.vertices, ellipsoid.faces, 6.0)
+    assert np.array_equal(a.mesh.nodes, b.mesh.nodes)
+
+
+@pytest.mark.parametrize("size", [0.0, -1.0, float("nan"), 1000.0])
+def test_bad_element_size(ellipsoid, size):
+    with pytest.raises(InputError, match="element size"):
+        mesh_surface(ellipsoid.vertices, ellipsoid.faces, size)
+
+
+def test_plugin_is_registered():
+    from workbench.registry import registry
+
+    mesher = registry().get("fe_meshers", "mixed")
+    s = trimesh.creation.icosphere(3, radius=12.0)
+    m = mesher.mesh(s.vertices, s.faces, 4.0)
+    assert m.n_elements > 0

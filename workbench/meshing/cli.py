@@ -1,0 +1,50 @@
+"""``workbench mesh ...``: FE meshing of closed surfaces."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+
+def _cmd_mesh_surface(args: argparse.Namespace) -> int:
+    from workbench.imaging.io import read_surface
+    from workbench.meshing.export import write_feb, write_vtu
+    from workbench.meshing.mixed import mesh_surface
+    from workbench.meshing.quality import format_quality_table
+
+    v, f = read_surface(args.surface)
+    t0 = time.perf_counter()
+
+    def progress(frac: float, msg: str) -> None:
+        print(f"\r[{'#' * int(20 * frac):<20}] {msg:<40}", end="", file=sys.stderr, flush=True)
+
+    res = mesh_surface(v, f, args.size, min_fill=args.min_fill, progress=progress)
+    print(file=sys.stderr)
+    dt = time.perf_counter() - t0
+    print(f"meshed {args.surface} at {args.size} mm in {dt:.2f} s: {res.mesh.n_nodes} nodes, {res.mesh.n_elements} elements")
+    print(format_quality_table(res.quality))
+    print(
+        f"surface gap: mean {res.stats['mean_surface_gap']:.3f} mm, max {res.stats['max_surface_gap']:.3f} mm "
+        f"({int(res.stats['unprojected_nodes'])} of {int(res.stats['projected_nodes'])} boundary nodes short of the surface)"
+    )
+    if args.out:
+        out = Path(args.out)
+        if out.suffix == ".feb":
+            write_feb(res.mesh, out)
+        else:
+            write_vtu(res.mesh, out)
+        print(f"wrote {out}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("mesh", help="FE meshing of a closed surface (hex, wedge, pyramid, tet)")
+    msub = p.add_subparsers(dest="mesh_command", metavar="ACTION", required=True)
+    q = msub.add_parser("surface", help="mesh the inside of a closed surface and print the quality table")
+    q.add_argument("surface", help="closed surface (STL, PLY, OBJ), mm")
+    q.add_argument("--size", type=float, default=5.0, help="element size in mm (default 5)")
+    q.add_argument("--min-fill", type=float, default=0.3, help="remove grid cells less inside than this (0..1)")
+    q.add_argument("--out", help="write the mesh (.vtu or .feb)")
+    q.set_defaults(func=_cmd_mesh_surface)

@@ -1,0 +1,403 @@
+"""Mixed-element FE meshing of a closed surface (after Lobos 2012, thesis 3.1.2).
+
+Pipeline (all in the surface's unit, mm for segmented tongues):
+
+1. a hexahedral grid of the chosen element size covers the surface;
+2. cells with little intersection (inside fraction below ``min_fill``) are removed and only the largest
+   face-connected component is kept;
+3. cells touching the outside of the kept set are *boundary cells*; the others stay regular hexahedra;
+4. every boundary cell is replaced by a conforming mixed pattern around a new centre node: the face it
+   shares with a regular hexahedron becomes a pyramid base, every other face is split along the diagonal
+   through its lowest-numbered node (both neighbours choose the same diagonal, so the mesh stays
+   conforming) and gives two tetrahedra; a boundary cell whose two opposite faces both border regular
+   hexahedra keeps prismatic symmetry and is split into two wedges instead;
+5. the nodes on the outer boundary are projected onto the surface;
+6. smart Laplacian smoothing (Freitag & Plassmann 2000): an inner node moves to the mean of its
+   neighbours only where the worst scaled Jacobian of its elements does not get worse.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.ndimage as ndi
+
+from workbench.errors import InputError
+from workbench.fem.mesh import Mesh
+from workbench.geometry import inside_grid
+from workbench.meshing.quality import CORNERS, QualityRow, quality_table, scaled_jacobians
+
+log = logging.getLogger(__name__)
+
+# Faces of a VTK hexahedron with normals pointing INTO the cell, and the grid offset of the neighbour.
+_HEX_FACES = np.array([[0, 1, 2, 3], [4, 7, 6, 5], [0, 4, 5, 1], [3, 2, 6, 7], [0, 3, 7, 4], [1, 5, 6, 2]])
+_FACE_OFFSETS = np.array([[0, 0, -1], [0, 0, 1], [0, -1, 0], [0, 1, 0], [-1, 0, 0], [1, 0, 0]])
+_OPPOSITE = np.array([1, 0, 3, 2, 5, 4])
+
+
+@dataclass
+class MeshingResult:
+    """A mixed-element mesh with its quality table and the steps' statistics."""
+
+    mesh: Mesh
+    quality: list[QualityRow]
+    element_size: float
+    stats: dict[str, float] = field(default_factory=dict)
+
+
+def mesh_surface(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    element_size: float,
+    *,
+    min_fill: float = 0.3,
+    subsamples: int = 4,
+    smoothing_sweeps: int = 4,
+    projection_rounds: int = 4,
+    min_quality: float = 0.05,
+    progress=None,
+) -> MeshingResult:
+    """Mesh the inside of a closed surface with hexahedra, wedges, pyramids and tetrahedra.
+
+    Parameters
+    ----------
+    vertices: (n, 3) float surface vertices (mm); faces: (m, 3) int, closed surface.
+    element_size: edge length of the hexahedral grid (same unit), > 0.
+    min_fill: cells whose inside fraction is below this are removed (0..1).
+    subsamples: inside-fraction samples per cell edge.
+    smoothing_sweeps: passes of smart Laplacian smoothing per projection round.
+    projection_rounds: rounds of (projection of boundary nodes, smoothing of inner nodes).
+    min_quality: a node move is refused where it would leave an element with a scaled Jacobian below it;
+        boundary nodes that cannot reach the surface stay short of it (reported as ``max_surface_gap``).
+    progress: optional callable ``progress(fraction, message)``.
+
+    Returns
+    -------
+    MeshingResult with a valid :class:`Mesh` (all corner Jacobians positive) or raises InputError if the
+    element size is too coarse for the surface.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    h = float(element_size)
+    if not np.isfinite(h) or h <= 0:
+        raise InputError(f"element size must be positive, got {element_size}", "element_size")
+    if not 0.0 < min_fill < 1.0:
+        raise InputError(f"min_fill must be in (0, 1), got {min_fill}", "min_fill")
+    if v.ndim != 2 or v.shape[1] != 3 or len(f) < 4:
+        raise InputError("a closed triangle surface is needed", "surface")
+    report = progress or (lambda frac, msg: None)
+    extent = v.max(axis=0) - v.min(axis=0)
+    if np.any(extent < 2 * h):
+        raise InputError(f"element size {h} is too coarse for a surface of extent {np.round(extent, 2)}", "element_size")
+
+    # 1-2. grid and occupancy
+    report(0.05, "hexahedral grid")
+    origin = v.min(axis=0) - 0.5 * h
+    ncell = np.ceil((v.max(axis=0) + 0.5 * h - origin) / h).astype(int)
+    s = int(subsamples)
+    sub = inside_grid(v, f, origin + h / (2 * s), np.full(3, h / s), tuple(ncell * s))
+    occupancy = sub.reshape(ncell[0], s, ncell[1], s, ncell[2], s).mean(axis=(1, 3, 5))
+    keep = occupancy >= min_fill
+    labels, n_lab = ndi.label(keep)
+    if n_lab == 0:
+        raise InputError("no grid cell is inside the surface: is it closed?", "surface")
+    sizes = ndi.sum(keep, labels, index=np.arange(1, n_lab + 1))
+    keep = labels == (1 + int(np.argmax(sizes)))
+
+    # node numbering of the grid
+    nn = ncell + 1
+    gi, gj, gk = np.meshgrid(np.arange(nn[0]), np.arange(nn[1]), np.arange(nn[2]), indexing="ij")
+    grid_nodes = origin + h * np.stack([gi, gj, gk], axis=-1).reshape(-1, 3)
+
+    def nid(a, b, c):
+        return (a * nn[1] + b) * nn[2] + c
+
+    cells = np.argwhere(keep)  # (nc, 3)
+    ci, cj, ck = cells.T
+    hexes = np.stack(
+        [nid(ci, cj, ck), nid(ci + 1, cj, ck), nid(ci + 1, cj + 1, ck), nid(ci, cj + 1, ck),
+         nid(ci, cj, ck + 1), nid(ci + 1, cj, ck + 1), nid(ci + 1, cj + 1, ck + 1), nid(ci, cj + 1, ck + 1)],
+        axis=1,
+    )
+    # 3. boundary faces, boundary nodes, boundary cells
+    padded = np.pad(keep, 1)
+    nb_kept = np.stack([padded[ci + 1 + o[0], cj + 1 + o[1], ck + 1 + o[2]] for o in _FACE_OFFSETS], axis=1)
+    outer_face = ~nb_kept  # (nc, 6)
+    boundary_node = np.zeros(len(grid_nodes), dtype=bool)
+    boundary_node[hexes[:, _HEX_FACES][outer_face].ravel()] = True
+    is_bcell = boundary_node[hexes].any(axis=1)
+    cell_index = -np.ones(ncell, dtype=np.int64)
+    cell_index[ci, cj, ck] = np.arange(len(cells))
+    # neighbour kind per face: 0 none (outside), 1 regular hex, 2 boundary cell
+    nb_idx = np.full((len(cells), 6), -1, dtype=np.int64)
+    for fidx, o in enumerate(_FACE_OFFSETS):
+        a, b, c = ci + o[0], cj + o[1], ck + o[2]
+        inside = (a >= 0) & (b >= 0) & (c >= 0) & (a < ncell[0]) & (b < ncell[1]) & (c < ncell[2])
+        nb_idx[inside, fidx] = cell_index[a[inside], b[inside], c[inside]]
+    nb_kind = np.where(nb_idx < 0, 0, np.where(is_bcell[np.maximum(nb_idx, 0)], 2, 1))
+
+    # 4. patterns
+    report(0.3, "mixed-element patterns")
+    axis_of = _assign_wedges(nb_idx, nb_kind, is_bcell)
+    reg = ~is_bcell
+    b_cells = np.flatnonzero(is_bcell)
+    n_grid = len(grid_nodes)
+    tets: list[np.ndarray] = []
+    pyrs: list[np.ndarray] = []
+    wedges: list[np.ndarray] = []
+    centres: list[np.ndarray] = []
+    centre_cells: list[np.ndarray] = []
+    next_id = n_grid
+    for c in b_cells:
+        conn = hexes[c]
+        if axis_of[c] >= 0:
+            wedges.extend(_split_wedges(conn, int(axis_of[c])))
+            continue
+        centre = next_id
+        next_id += 1
+        centres.append(grid_nodes[conn].mean(axis=0))
+        centre_cells.append(conn)
+        for fidx in range(6):
+            q = conn[_HEX_FACES[fidx]]
+            nb = nb_idx[c, fidx]
+            quad = nb_kind[c, fidx] == 1 or (nb >= 0 and axis_of[nb] >= 0 and _face_axis(fidx) != axis_of[nb])
+            if quad:
+                pyrs.append(np.array([q[0], q[1], q[2], q[3], centre]))
+            else:
+                for t in _split_quad(q):
+                    tets.append(np.array([t[0], t[1], t[2], centre]))
+    out_hex = hexes[reg]
+    nodes = np.vstack([grid_nodes, np.array(centres).reshape(-1, 3)])
+    cells_out = {
+        "hex8": out_hex,
+        "wedge6": np.array(wedges, dtype=np.int64).reshape(-1, 6),
+        "pyr5": np.array(pyrs, dtype=np.int64).reshape(-1, 5),
+        "tet4": np.array(tets, dtype=np.int64).reshape(-1, 4),
+    }
+    # drop unused grid nodes and renumber
+    used = np.zeros(len(nodes), dtype=bool)
+    for conn in cells_out.values():
+        used[conn.ravel()] = True
+    remap = -np.ones(len(nodes), dtype=np.int64)
+    remap[used] = np.arange(int(used.sum()))
+    nodes = nodes[used]
+    cells_out = {t: remap[conn] for t, conn in cells_out.items() if len(conn)}
+    surf_nodes = np.zeros(len(nodes), dtype=bool)
+    surf_nodes[remap[np.flatnonzero(boundary_node & used[:n_grid].astype(bool))]] = True
+
+    # centre nodes at their cells' centroids (already), then
+    # 5. projection of boundary nodes onto the surface, keeping every element valid, alternated with
+    # 6. smart Laplacian smoothing of the inner nodes that makes room for the next projection round.
+    report(0.5, "projection onto the surface")
+    import trimesh
+
+    tm = trimesh.Trimesh(v, f, process=False)
+    closest, dist, _ = trimesh.proximity.closest_point(tm, nodes[surf_nodes])
+    target = nodes.copy()
+    target[surf_nodes] = closest
+    topo = _Topology(len(nodes), cells_out)
+    for _ in range(projection_rounds):
+        nodes = topo.move_valid(nodes, target, surf_nodes, min_quality=min_quality)
+        nodes = topo.smooth(nodes, fixed=surf_nodes, sweeps=smoothing_sweeps, min_quality=min_quality)
+        report(0.5 + 0.4 * (_ + 1) / projection_rounds, "projection and smoothing")
+    residual = np.linalg.norm(nodes[surf_nodes] - target[surf_nodes], axis=1)
+    stats = {
+        "projected_nodes": float(surf_nodes.sum()),
+        "max_projection": float(np.max(dist)) if len(dist) else 0.0,
+        "unprojected_nodes": float(np.sum(residual > 1e-6 * h)),
+        "max_surface_gap": float(residual.max()) if len(residual) else 0.0,
+        "mean_surface_gap": float(residual.mean()) if len(residual) else 0.0,
+    }
+    mesh = Mesh(nodes, cells_out)
+    table = quality_table(mesh)
+    stats["inverted"] = float(sum(r.inverted for r in table))
+    report(1.0, "done")
+    return MeshingResult(mesh, table, h, stats)
+
+
+def _split_quad(q: np.ndarray) -> list[np.ndarray]:
+    """Two triangles of a quad (same orientation), split along the diagonal through its smallest node id."""
+    if np.argmin(q) % 2 == 0:
+        return [q[[0, 1, 2]], q[[0, 2, 3]]]
+    return [q[[1, 2, 3]], q[[1, 3, 0]]]
+
+
+def _face_axis(fidx: int) -> int:
+    """Axis (0: z, 1: y, 2: x) normal to hexahedron face ``fidx`` of ``_HEX_FACES``."""
+    return fidx // 2
+
+
+def _assign_wedges(nb_idx: np.ndarray, nb_kind: np.ndarray, is_bcell: np.ndarray) -> np.ndarray:
+    """Choose the boundary cells that split into two wedges, and along which axis (-1: none).
+
+    A boundary cell may split along axis a (its two faces normal to a become the wedges' triangle pairs)
+    when neither of those faces is outer or borders a regular hexahedron, and at least one of its side
+    faces is outer. Two wedge cells that share a face must use the same axis; conflicts are resolved
+    greedily in cell order. Centre-split neighbours then treat a wedge's side face as a quad (pyramid).
+    """
+    n = len(nb_idx)
+    axis_of = -np.ones(n, dtype=np.int64)
+    for c in np.flatnonzero(is_bcell):
+        for axis in range(3):
+            fa, fb = 2 * axis, 2 * axis + 1
+            if nb_kind[c, fa] != 2 or nb_kind[c, fb] != 2:
+                continue
+            sides = [i for i in range(6) if _face_axis(i) != axis]
+            if not np.any(nb_kind[c, sides] == 0):
+                continue
+            nbs = nb_idx[c]
+            if np.any([(nb >= 0 and axis_of[nb] >= 0 and axis_of[nb] != axis) for nb in nbs]):
+                continue
+            axis_of[c] = axis
+            break
+    return axis_of
+
+
+# Two wedges per hexahedron for each split axis (VTK wedge order: base triangle whose normal points away
+# from the top triangle). The cutting plane contains the diagonals chosen by ``_split_quad``.
+_WEDGE_SPLITS = {
+    0: ([0, 2, 1, 4, 6, 5], [0, 3, 2, 4, 7, 6]),  # triangles on the z faces
+    1: ([0, 5, 4, 3, 6, 7], [0, 1, 5, 3, 2, 6]),  # triangles on the y faces
+    2: ([0, 7, 3, 1, 6, 2], [0, 4, 7, 1, 5, 6]),  # triangles on the x faces
+}
+
+
+def _split_wedges(conn: np.ndarray, axis: int) -> list[np.ndarray]:
+    """The two wedges of hexahedron ``conn`` (8,) split along ``axis`` (see ``_WEDGE_SPLITS``)."""
+    a, b = _WEDGE_SPLITS[axis]
+    return [conn[a], conn[b]]
+
+
+def node_neighbours(n_nodes: int, cells: dict[str, np.ndarray]) -> list[np.ndarray]:
+    """Edge-connected neighbours of each node (from element edges)."""
+    edges = []
+    for t, conn in cells.items():
+        c = CORNERS[t]
+        for col in (1, 2, 3):
+            edges.append(np.stack([conn[:, c[:, 0]].ravel(), conn[:, c[:, col]].ravel()], axis=1))
+    e = np.vstack(edges)
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    both = np.vstack([e, e[:, ::-1]])
+    order = np.argsort(both[:, 0], kind="stable")
+    both = both[order]
+    splits = np.searchsorted(both[:, 0], np.arange(n_nodes + 1))
+    return [both[splits[i] : splits[i + 1], 1] for i in range(n_nodes)]
+
+
+class _Topology:
+    """Node-element incidence, node neighbours and a colouring of the nodes for parallel local moves.
+
+    Nodes of one colour share no element, so moving them all at once changes each element through one
+    node only, and the accept/refuse decision per node is exact.
+    """
+
+    def __init__(self, n_nodes: int, cells: dict[str, np.ndarray]) -> None:
+        import scipy.sparse as sp
+
+        self.cells = cells
+        self.types = list(cells)
+        offsets = np.cumsum([0] + [len(cells[t]) for t in self.types])
+        rows = np.concatenate([cells[t].ravel() for t in self.types])
+        cols = np.concatenate(
+            [np.repeat(np.arange(len(cells[t])) + offsets[i], cells[t].shape[1]) for i, t in enumerate(self.types)]
+        )
+        self.incidence = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_nodes, offsets[-1]))
+        self.neighbours = node_neighbours(n_nodes, cells)
+        share = (self.incidence @ self.incidence.T).tocsr()
+        colour = np.empty(n_nodes, dtype=np.int64)
+        colour.fill(-1)
+        for i in range(n_nodes):
+            used = colour[share.indices[share.indptr[i] : share.indptr[i + 1]]]
+            taken = set(used[used >= 0].tolist())
+            c = 0
+            while c in taken:
+                c += 1
+            colour[i] = c
+        self.colour = colour
+        self.n_colours = int(colour.max() + 1) if n_nodes else 0
+        # per node, the list of its elements (for the worst-quality reduction)
+        inc = self.incidence
+        self.node_elems = np.split(inc.indices, inc.indptr[1:-1])
+
+    def quality(self, x: np.ndarray) -> np.ndarray:
+        return np.concatenate([scaled_jacobians(x, self.cells[t], t) for t in self.types])
+
+    def worst(self, q: np.ndarray, members: np.ndarray) -> np.ndarray:
+        """(len(members),) worst element quality around each node."""
+        inc = self.incidence[members]
+        vals = q[inc.indices]
+        counts = np.diff(inc.indptr)
+        out = np.full(len(members), np.inf)
+        nz = counts > 0
+        out[nz] = np.minimum.reduceat(vals, inc.indptr[:-1][nz])
+        return out
+
+    def move_valid(
+        self, x: np.ndarray, target: np.ndarray, movable: np.ndarray, min_quality: float,
+        fractions: tuple[float, ...] = (1.0, 0.5, 0.25),
+    ) -> np.ndarray:
+        """Move ``movable`` nodes toward ``target`` as far as (a fraction of) the way keeps elements valid.
+
+        A move is accepted where the worst incident scaled Jacobian stays above ``min_quality`` or, if it
+        was already below, does not decrease.
+        """
+        x = x.copy()
+        for col in range(self.n_colours):
+            members = np.flatnonzero((self.colour == col) & movable)
+            pending = members[np.linalg.norm(target[members] - x[members], axis=1) > 0]
+            if not len(pending):
+                continue
+            base = x.copy()
+            worst0 = self.worst(self.quality(base), pending)
+            for frac in fractions:
+                if not len(pending):
+                    break
+                cand = base.copy()
+                cand[pending] = base[pending] + frac * (target[pending] - base[pending])
+                w = self.worst(self.quality(cand), pending)
+                ok = (w >= min_quality) | ((worst0 < min_quality) & (w >= worst0))
+                x[pending[ok]] = cand[pending[ok]]
+                base[pending[ok]] = cand[pending[ok]]
+                pending = pending[~ok]
+                worst0 = worst0[~ok]
+        return x
+
+    def smooth(self, x: np.ndarray, fixed: np.ndarray, sweeps: int, min_quality: float) -> np.ndarray:
+        """Smart Laplacian: free nodes move to their neighbours' mean where their worst element improves."""
+        x = x.copy()
+        free = ~fixed
+        for _ in range(sweeps):
+            moved = 0
+            for col in range(self.n_colours):
+                members = np.flatnonzero((self.colour == col) & free)
+                if not len(members):
+                    continue
+                q_old = self.quality(x)
+                cand = x.copy()
+                cand[members] = np.array([x[self.neighbours[i]].mean(axis=0) for i in members])
+                q_new = self.quality(cand)
+                ok = self.worst(q_new, members) >= self.worst(q_old, members)
+                x[members[ok]] = cand[members[ok]]
+                moved += int(ok.sum())
+            if moved == 0:
+                break
+        return x
+
+
+def smart_laplacian(
+    nodes: np.ndarray, cells: dict[str, np.ndarray], fixed: np.ndarray, sweeps: int = 8
+) -> np.ndarray:
+    """Smart Laplacian smoothing (Freitag & Plassmann 2000) of the nodes not ``fixed``.
+
+    Parameters
+    ----------
+    nodes: (n, 3) float; cells: element type -> connectivity; fixed: (n,) bool nodes that do not move.
+
+    Returns
+    -------
+    (n, 3) float smoothed node positions; no node's worst incident scaled Jacobian decreases.
+    """
+    topo = _Topology(len(nodes), cells)
+    return topo.smooth(np.asarray(nodes, dtype=np.float64), np.asarray(fixed, dtype=bool), sweeps, 0.0)

@@ -1,0 +1,169 @@
+"""Element quality: corner Jacobians, Jacobian ratio, scaled Jacobian, tetrahedron aspect ratio.
+
+The corner Jacobian of an element at one of its nodes is the determinant of the three edge vectors
+leaving that node, in the order that makes it positive for a valid element in the VTK orderings of
+``workbench.fem.mesh`` (for the pyramid apex, the four triples of consecutive base edges are used).
+For a hexahedron it is proportional to the trilinear map's Jacobian at that corner.
+Jacobian ratio JR = min / max corner Jacobian of the element (thesis 3.1: 0..1, 1 for a cube).
+Tet aspect ratio AR = (mean squared edge length)^(3/2) / (8.47867 V), 1 for the regular tetrahedron.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from workbench.fem.mesh import CELL_TYPES, Mesh
+from workbench.types import FloatArray
+
+#: element type -> (corners, 4) rows (node, a, b, c): Jacobian = det(x_a - x_n, x_b - x_n, x_c - x_n).
+CORNERS: dict[str, np.ndarray] = {
+    "hex8": np.array(
+        [[0, 1, 3, 4], [1, 2, 0, 5], [2, 3, 1, 6], [3, 0, 2, 7],
+         [4, 7, 5, 0], [5, 4, 6, 1], [6, 5, 7, 2], [7, 6, 4, 3]]
+    ),
+    "wedge6": np.array([[0, 2, 1, 3], [1, 0, 2, 4], [2, 1, 0, 5], [3, 4, 5, 0], [4, 5, 3, 1], [5, 3, 4, 2]]),
+    "pyr5": np.array([[0, 1, 3, 4], [1, 2, 0, 4], [2, 3, 1, 4], [3, 0, 2, 4],
+                      [4, 1, 0, 3], [4, 2, 1, 0], [4, 3, 2, 1], [4, 0, 3, 2]]),
+    "tet4": np.array([[0, 1, 2, 3]]),
+}
+
+
+def corner_jacobians(nodes: np.ndarray, conn: np.ndarray, cell_type: str) -> FloatArray:
+    """(m, corners) float corner Jacobians of the elements ``conn`` (m, k) of one type."""
+    x = np.asarray(nodes, dtype=np.float64)[np.asarray(conn)]  # (m, k, 3)
+    c = CORNERS[cell_type]
+    origin = x[:, c[:, 0]]
+    e = np.stack([x[:, c[:, 1]] - origin, x[:, c[:, 2]] - origin, x[:, c[:, 3]] - origin], axis=-1)
+    return np.linalg.det(e)  # (m, corners)
+
+
+def scaled_jacobians(nodes: np.ndarray, conn: np.ndarray, cell_type: str) -> FloatArray:
+    """(m,) float: min over corners of det(e1, e2, e3) / (|e1| |e2| |e3|) (1 for right-angled corners).
+
+    For tetrahedra the value is multiplied by sqrt(2) so that the regular tetrahedron scores 1.
+    """
+    x = np.asarray(nodes, dtype=np.float64)[np.asarray(conn)]
+    c = CORNERS[cell_type]
+    origin = x[:, c[:, 0]]
+    e1, e2, e3 = (x[:, c[:, i]] - origin for i in (1, 2, 3))
+    det = np.einsum("mci,mci->mc", np.cross(e1, e2), e3)
+    norm = np.linalg.norm(e1, axis=-1) * np.linalg.norm(e2, axis=-1) * np.linalg.norm(e3, axis=-1)
+    sj = np.divide(det, norm, out=np.zeros_like(det), where=norm > 0)
+    if cell_type == "tet4":
+        sj = sj * np.sqrt(2.0)
+    return sj.min(axis=1)
+
+
+def jacobian_ratio(nodes: np.ndarray, conn: np.ndarray, cell_type: str) -> FloatArray:
+    """(m,) float JR = min corner Jacobian / max corner Jacobian (negative if the element is tangled)."""
+    j = corner_jacobians(nodes, conn, cell_type)
+    mx = j.max(axis=1)
+    return np.divide(j.min(axis=1), mx, out=np.full(len(j), -1.0), where=mx > 0)
+
+
+def tet_volumes(nodes: np.ndarray, tets: np.ndarray) -> FloatArray:
+    """(m,) float signed volumes of VTK-ordered tetrahedra."""
+    return corner_jacobians(nodes, tets, "tet4")[:, 0] / 6.0
+
+
+def tet_aspect_ratio(nodes: np.ndarray, tets: np.ndarray) -> FloatArray:
+    """(m,) float AR = (mean squared edge length)^(3/2) / (8.47867 V); 1 for the regular tetrahedron."""
+    x = np.asarray(nodes, dtype=np.float64)[np.asarray(tets)]
+    pairs = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
+    sq = np.stack([np.sum((x[:, a] - x[:, b]) ** 2, axis=1) for a, b in pairs], axis=1).mean(axis=1)
+    vol = tet_volumes(nodes, tets)
+    return np.divide(sq**1.5, 8.47867 * vol, out=np.full(len(vol), np.inf), where=vol > 0)
+
+
+def element_volumes(mesh: Mesh) -> FloatArray:
+    """(n_elements,) float volumes in the global element order, by splitting into tetrahedra."""
+    out = []
+    for t in CELL_TYPES:
+        if t not in mesh.cells:
+            continue
+        conn = mesh.cells[t]
+        vol = np.zeros(len(conn))
+        for tet in _TET_SPLITS[t]:
+            vol += tet_volumes(mesh.nodes, conn[:, tet])
+        out.append(vol)
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+# Splits of each element type into tetrahedra (VTK orderings), used for volumes only.
+_TET_SPLITS: dict[str, list[list[int]]] = {
+    "hex8": [[0, 1, 3, 4], [1, 2, 3, 6], [1, 3, 4, 6], [1, 6, 4, 5], [3, 4, 6, 7]],
+    "wedge6": [[0, 2, 1, 3], [1, 2, 4, 3], [2, 5, 4, 3]],
+    "pyr5": [[0, 1, 3, 4], [1, 2, 3, 4]],
+    "tet4": [[0, 1, 2, 3]],
+}
+
+
+@dataclass(frozen=True)
+class QualityRow:
+    """One row of the quality table (thesis Table 3.1 layout)."""
+
+    cell_type: str
+    count: int
+    mean: float  #: mean JR (hex, wedge, pyramid) or mean AR (tet)
+    minimum: float  #: min JR, or max AR for tets (worst value)
+    inverted: int  #: elements with a non-positive corner Jacobian
+
+
+def quality_table(mesh: Mesh) -> list[QualityRow]:
+    """Counts and quality per element type: JR for hex/wedge/pyramid, AR for tets."""
+    rows = []
+    for t in ("tet4", "pyr5", "wedge6", "hex8"):
+        conn = mesh.cells.get(t)
+        if conn is None or len(conn) == 0:
+            rows.append(QualityRow(t, 0, float("nan"), float("nan"), 0))
+            continue
+        inverted = int(np.sum(corner_jacobians(mesh.nodes, conn, t).min(axis=1) <= 0))
+        if t == "tet4":
+            ar = tet_aspect_ratio(mesh.nodes, conn)
+            rows.append(QualityRow(t, len(conn), float(np.mean(ar)), float(np.max(ar)), inverted))
+        else:
+            jr = jacobian_ratio(mesh.nodes, conn, t)
+            rows.append(QualityRow(t, len(conn), float(np.mean(jr)), float(np.min(jr)), inverted))
+    return rows
+
+
+def format_quality_table(rows: list[QualityRow]) -> str:
+    """Plain-text table: type, count, mean and worst JR (AR for tets), inverted count."""
+    names = {"tet4": "tetrahedra", "pyr5": "pyramids", "wedge6": "wedges", "hex8": "hexahedra"}
+    lines = [f"{'element':<11} {'count':>6} {'mean':>8} {'worst':>8} {'measure':>8} {'inverted':>9}"]
+    for r in rows:
+        meas = "AR" if r.cell_type == "tet4" else "JR"
+        lines.append(f"{names[r.cell_type]:<11} {r.count:>6} {r.mean:>8.3f} {r.minimum:>8.3f} {meas:>8} {r.inverted:>9}")
+    lines.append(f"{'total':<11} {sum(r.count for r in rows):>6}")
+    return "\n".join(lines)
+
+
+# Faces of each element type (VTK orderings), as node-position lists.
+ELEMENT_FACES: dict[str, list[list[int]]] = {
+    "hex8": [[0, 1, 2, 3], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]],
+    "wedge6": [[0, 1, 2], [3, 4, 5], [0, 1, 4, 3], [1, 2, 5, 4], [2, 0, 3, 5]],
+    "pyr5": [[0, 1, 2, 3], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]],
+    "tet4": [[0, 1, 2], [0, 1, 3], [1, 2, 3], [2, 0, 3]],
+}
+
+
+def boundary_faces(mesh: Mesh) -> tuple[list[tuple[int, ...]], int]:
+    """Faces used by exactly one element (nodes in cyclic order), and the number used by more than two.
+
+    In a conforming mesh every inner face is shared by exactly two elements with the same nodes, so the
+    faces used once form the closed outer boundary.
+    """
+    counts: dict[tuple[int, ...], int] = {}
+    first: dict[tuple[int, ...], tuple[int, ...]] = {}
+    for t, conn in mesh.cells.items():
+        for face in ELEMENT_FACES[t]:
+            rows = conn[:, face]
+            for row, key_row in zip(rows, np.sort(rows, axis=1)):
+                key = tuple(int(v) for v in key_row)
+                counts[key] = counts.get(key, 0) + 1
+                first.setdefault(key, tuple(int(v) for v in row))
+    once = [first[k] for k, c in counts.items() if c == 1]
+    over = sum(1 for c in counts.values() if c > 2)
+    return once, over
