@@ -114,3 +114,49 @@ def write_feb(
         if os.path.exists(tmp):
             os.unlink(tmp)
     return path
+
+
+def save_mesh_npz(mesh: Mesh, path: StrPath) -> Path:
+    """Write a mesh as ``.npz`` (nodes, one connectivity array per type, cell data as ``cd_<name>``)."""
+    path = Path(path)
+    arrays: dict[str, np.ndarray] = {"nodes": mesh.nodes}
+    arrays.update({f"cells_{t}": c for t, c in mesh.cells.items()})
+    arrays.update({f"cd_{k}": np.asarray(v) for k, v in mesh.cell_data.items()})
+    fd, tmp = _atomic_target(path)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def load_mesh(path: StrPath) -> Mesh:
+    """Read a mesh from ``.npz`` (as written by :func:`save_mesh_npz`) or any meshio volume format."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError("mesh file not found", path)
+    if path.suffix == ".npz":
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                cells = {k[6:]: z[k] for k in z.files if k.startswith("cells_")}
+                cd = {k[3:]: z[k] for k in z.files if k.startswith("cd_")}
+                return Mesh(z["nodes"], cells, cd)
+        except (OSError, KeyError, ValueError) as exc:
+            raise InputError(f"not a workbench mesh file: {exc}", path) from None
+    import meshio
+
+    try:
+        m = meshio.read(path)
+    except Exception as exc:  # meshio raises many types for bad files
+        raise InputError(f"cannot read mesh: {exc}", path) from None
+    back = {v: k for k, v in MESHIO_NAMES.items()}
+    cells: dict[str, list[np.ndarray]] = {}
+    for block in m.cells:
+        if block.type in back:
+            cells.setdefault(back[block.type], []).append(block.data)
+    if not cells:
+        raise InputError("the file holds no hexahedra, wedges, pyramids or tetrahedra", path)
+    return Mesh(m.points[:, :3], {t: np.vstack(c) for t, c in cells.items()})
