@@ -63,7 +63,7 @@ class ActivationQP:
         if self._solver is None:
             s = osqp.OSQP()
             s.setup(P=p, q=q, A=bounds, l=lo, u=hi, verbose=False, eps_abs=self.eps, eps_rel=self.eps,
-                    max_iter=self.max_iter, polishing=True)
+                    max_iter=self.max_iter, polishing=False)
             self._solver = s
         else:
             self._solver.update(q=q, Px=sp.triu(p).tocsc().data)
