@@ -64,7 +64,7 @@ class Volume:
 
     @property
     def inverse_affine(self) -> Affine:
-        return np.linalg.inv(self.affine)
+        return np.asarray(np.linalg.inv(self.affine), dtype=np.float64)
 
     def voxel_to_world(self, ijk: np.ndarray) -> Points:
         """(n, 3) voxel coordinates (fractional allowed) -> (n, 3) world mm."""

@@ -1,0 +1,510 @@
+"""Built-in volume readers (NIfTI, DICOM series, NRRD, MetaImage) and the NIfTI writer.
+
+Every reader returns a :class:`~workbench.imaging.volume.Volume` in world RAS+ millimetres with
+``data[i, j, k]`` in the file's own index order, and raises :class:`~workbench.errors.FormatError`
+(unreadable file) or :class:`~workbench.errors.InputError` (readable but not a usable 3D image) naming
+the file and the problem.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import logging
+import re
+import zlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from workbench.errors import FormatError, InputError
+from workbench.imaging.volume import Volume
+
+log = logging.getLogger(__name__)
+
+_LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])
+_META_PREFIX = "workbench-metadata:"
+#: Metadata keys containing any of these are never written (a guard against identifying fields).
+_IDENTIFYING_KEY_PARTS = ("patient", "uid", "date", "birth", "institution", "physician", "operator", "accession", "address")
+
+
+def _drop_identifying(meta: dict[str, Any]) -> dict[str, Any]:
+    """``meta`` without keys that look identifying (see ``_IDENTIFYING_KEY_PARTS``)."""
+    return {
+        k: v
+        for k, v in meta.items()
+        if not any(part in str(k).lower() for part in _IDENTIFYING_KEY_PARTS) and str(k).lower() not in ("id", "name")
+    }
+
+
+def _to_3d(data: np.ndarray, path: Path) -> np.ndarray:
+    """Drops trailing singleton axes beyond the third; InputError for 2D, 4D+ or single-slice data."""
+    shape = data.shape
+    while data.ndim > 3 and data.shape[-1] == 1:
+        data = data[..., 0]
+    if data.ndim > 3:
+        raise InputError(
+            f"the image is {len(shape)}D with shape {' x '.join(map(str, shape))}; a 3D volume is needed "
+            "(extract one volume of the series first)",
+            path,
+        )
+    if data.ndim < 3 or min(data.shape) < 2:
+        raise InputError(
+            f"the image is 2D (shape {' x '.join(map(str, shape))}); a 3D volume with at least 2 voxels along "
+            "each axis is needed",
+            path,
+        )
+    return data
+
+
+def make_volume(data: np.ndarray, affine: np.ndarray, metadata: dict[str, Any], path: Path) -> Volume:
+    """Builds a Volume from reader output, naming ``path`` in every error (NaNs, bad affine, not 3D)."""
+    data = _to_3d(np.asarray(data), path)
+    if data.dtype.kind not in "biuf":
+        raise InputError(f"unsupported voxel type {data.dtype}", path)
+    if data.dtype.kind == "f":
+        bad = ~np.isfinite(data)
+        if bad.any():
+            first = tuple(int(v) for v in np.argwhere(bad)[0])
+            raise InputError(f"{int(bad.sum())} voxel(s) are NaN or infinite (first at index {first})", path)
+    if data.dtype == np.bool_:
+        data = data.astype(np.uint8)
+    try:
+        return Volume(data, np.asarray(affine, dtype=np.float64), metadata)
+    except InputError as exc:
+        raise InputError(exc.problem, path) from exc
+
+
+def _wrap_errors(path: Path, what: str, exc: Exception) -> FormatError:
+    return FormatError(f"cannot read as {what}: corrupt or truncated file ({type(exc).__name__}: {exc})", path)
+
+
+# --- NIfTI ------------------------------------------------------------------------------------------
+class NiftiReader:
+    """NIfTI-1/2 (.nii, .nii.gz) via nibabel; affine from the sform, else the qform, else pixdim.
+
+    Files whose spatial unit is metres or microns are converted to mm; "unknown" is taken as mm.
+    """
+
+    name = "nifti"
+    suffixes = (".nii", ".nii.gz")
+
+    def can_read(self, path: Path) -> bool:
+        try:
+            opener = gzip.open if Path(path).name.lower().endswith(".gz") else open
+            with opener(path, "rb") as fh:
+                head = fh.read(540)
+        except OSError:
+            return False
+        return (len(head) >= 348 and head[344:347] in (b"n+1", b"ni1")) or head[4:8] == b"n+2\x00"
+
+    def read(self, path: Path, **options: Any) -> Volume:
+        import nibabel as nib
+
+        path = Path(path)
+        if options.get("series") is not None:
+            raise InputError("series= applies to DICOM folders only", "series")
+        try:
+            if path.name.lower().endswith(self.suffixes):
+                img = nib.load(str(path), mmap=False)
+            else:  # recognised by content: read through memory, nibabel insists on the suffix
+                raw = path.read_bytes()
+                if raw[:2] == b"\x1f\x8b":
+                    raw = gzip.decompress(raw)
+                cls = nib.Nifti2Image if raw[4:8] == b"n+2\x00" else nib.Nifti1Image
+                img = cls.from_bytes(raw)
+            if not isinstance(img, nib.Nifti1Image | nib.Nifti2Image):
+                raise FormatError(f"not a NIfTI image ({type(img).__name__})", path)
+            hdr = img.header
+            sform_code = int(hdr["sform_code"])
+            qform_code = int(hdr["qform_code"])
+            data = np.asanyarray(img.dataobj)
+            affine = np.asarray(img.affine, dtype=np.float64)
+            meta_ext = [e for e in hdr.extensions if e.get_code() == 6]
+            intent = hdr.get_intent()[0]
+            unit = hdr.get_xyzt_units()[0]
+        except (FormatError, InputError):
+            raise
+        except Exception as exc:
+            raise _wrap_errors(path, "NIfTI", exc) from exc
+        meta: dict[str, Any] = {}
+        for ext in meta_ext:
+            content = ext.get_content()
+            text = content.decode("utf-8", "replace") if isinstance(content, bytes) else str(content)
+            if text.startswith(_META_PREFIX):
+                try:
+                    loaded = json.loads(text[len(_META_PREFIX):])
+                except ValueError:
+                    continue
+                if isinstance(loaded, dict):
+                    meta.update(_drop_identifying(loaded))
+        scale = {"meter": 1000.0, "micron": 1e-3}.get(unit, 1.0)
+        if scale != 1.0:  # world coordinates in mm, whatever the file's spatial unit
+            affine = affine.copy()
+            affine[:3, :] *= scale
+        meta["source_format"] = "nifti"
+        if intent == "label":
+            meta["kind"] = "labels"
+        meta["affine_source"] = "sform" if sform_code > 0 else "qform" if qform_code > 0 else "pixdim"
+        return make_volume(data, affine, meta, path)
+
+
+def _nifti_dtype(volume: Volume, path: Path) -> np.ndarray:
+    data = volume.data
+    labels = volume.metadata.get("kind") == "labels" or data.dtype in (np.bool_, np.uint8)
+    if labels:
+        if data.dtype.kind == "f" and not np.all(data == np.round(data)):
+            raise InputError("a label map must hold integers 0..255", path)
+        if data.min() < 0 or data.max() > 255:
+            raise InputError(f"a label map must hold integers 0..255, found {data.min()}..{data.max()}", path)
+        return data.astype(np.uint8)
+    if data.dtype.kind in "iu" and data.dtype.itemsize == 8:
+        lo, hi = int(data.min()), int(data.max())
+        for t in (np.int16, np.int32):
+            if np.iinfo(t).min <= lo and hi <= np.iinfo(t).max:
+                return data.astype(t)
+        raise InputError(f"integer values {lo}..{hi} do not fit in 32 bits", path)
+    if data.dtype == np.float16:
+        return data.astype(np.float32)
+    return data
+
+
+class NiftiWriter:
+    """Writes NIfTI-1 (.nii or gzipped .nii.gz) with sform = qform = the volume's affine (code 1, mm).
+
+    Label maps (``metadata["kind"] == "labels"`` or bool / uint8 data) are stored as uint8. The
+    volume's metadata is kept as a JSON comment extension, except keys that look identifying
+    (patient, uid, date, birth, institution, ...; see ``_IDENTIFYING_KEY_PARTS``).
+    """
+
+    name = "nifti"
+    suffixes = (".nii", ".nii.gz")
+
+    def write(self, volume: Volume, path: Path) -> None:
+        import nibabel as nib
+
+        from workbench.imaging.io import atomic_output
+
+        path = Path(path)
+        if not path.name.lower().endswith(self.suffixes):
+            raise InputError("a NIfTI file name must end in .nii or .nii.gz", path)
+        data = _nifti_dtype(volume, path)
+        img = nib.Nifti1Image(data, volume.affine)
+        img.set_sform(volume.affine, code=1)
+        img.set_qform(volume.affine, code=1)
+        img.header.set_xyzt_units(xyz="mm")
+        img.header.set_data_dtype(data.dtype)
+        if data.dtype == np.uint8 and (volume.metadata.get("kind") == "labels" or volume.data.dtype == np.bool_):
+            img.header.set_intent("label")
+        meta = _drop_identifying(
+            {k: v for k, v in volume.metadata.items() if k not in ("source_format", "affine_source")}
+        )
+        if meta:
+            text = _META_PREFIX + json.dumps(meta, default=str, sort_keys=True)
+            img.header.extensions.append(nib.nifti1.Nifti1Extension(6, text.encode("utf-8")))
+        with atomic_output(path) as tmp:
+            nib.save(img, str(tmp))
+
+
+# --- DICOM -----------------------------------------------------------------------------------------
+class DicomReader:
+    """A DICOM series from a folder (see :mod:`workbench.imaging.dicom`); ``series=`` chooses one."""
+
+    name = "dicom"
+    suffixes = ("/", ".dcm")
+
+    def can_read(self, path: Path) -> bool:
+        return Path(path).is_dir()
+
+    def read(self, path: Path, **options: Any) -> Volume:
+        from workbench.imaging.dicom import read_dicom_series
+
+        path = Path(path)
+        if path.is_file():
+            raise InputError("a DICOM volume is read from the folder holding its series, not from one file", path)
+        return read_dicom_series(path, series=options.get("series"))
+
+
+# --- NRRD ------------------------------------------------------------------------------------------
+#: NRRD anatomical spaces -> (4, 4) matrix from that space to RAS+.
+_NRRD_SPACES = {
+    "right-anterior-superior": np.eye(4),
+    "ras": np.eye(4),
+    "left-anterior-superior": np.diag([-1.0, 1.0, 1.0, 1.0]),
+    "las": np.diag([-1.0, 1.0, 1.0, 1.0]),
+    "left-posterior-superior": _LPS_TO_RAS,
+    "lps": _LPS_TO_RAS,
+}
+
+
+class NrrdReader:
+    """NRRD (.nrrd, attached or detached .nhdr) via pynrrd; space directions/origin, RAS/LAS/LPS spaces.
+
+    Without a ``space`` field the image has no world frame: the axes are taken as RAS with the
+    ``spacings`` field (1 mm where absent) and origin 0, and ``metadata["frame"]`` says so.
+    """
+
+    name = "nrrd"
+    suffixes = (".nrrd", ".nhdr")
+
+    def can_read(self, path: Path) -> bool:
+        try:
+            with open(path, "rb") as fh:
+                return fh.read(4) == b"NRRD"
+        except OSError:
+            return False
+
+    def read(self, path: Path, **options: Any) -> Volume:
+        import nrrd
+
+        path = Path(path)
+        if options.get("series") is not None:
+            raise InputError("series= applies to DICOM folders only", "series")
+        try:
+            data, header = nrrd.read(str(path), index_order="F")
+        except Exception as exc:
+            raise _wrap_errors(path, "NRRD", exc) from exc
+        data = np.asarray(data)
+        ndim = data.ndim
+        meta: dict[str, Any] = {"source_format": "nrrd"}
+        space = str(header.get("space", "") or "").strip().lower()
+        directions = header.get("space directions")
+        if space or directions is not None:
+            if space and space not in _NRRD_SPACES:
+                raise FormatError(
+                    f"unsupported NRRD space {space!r}; supported: right-anterior-superior, "
+                    "left-anterior-superior, left-posterior-superior",
+                    path,
+                )
+            if directions is None:
+                raise FormatError("NRRD 'space' given without 'space directions'", path)
+            directions = np.asarray(directions, dtype=np.float64)
+            if directions.shape != (ndim, 3):
+                raise FormatError(f"'space directions' of shape {directions.shape} for a {ndim}D, 3-space image", path)
+            spatial = ~np.any(np.isnan(directions), axis=1)
+            if int(spatial.sum()) != 3:
+                raise InputError(f"the image has {int(spatial.sum())} spatial axes; a 3D volume is needed", path)
+            nonspatial = np.flatnonzero(~spatial)
+            for ax in nonspatial[::-1]:
+                if data.shape[ax] != 1:
+                    raise InputError(
+                        f"the image is {ndim}D with shape {' x '.join(map(str, data.shape))} (a non-spatial axis of "
+                        f"size {data.shape[ax]}); a 3D volume is needed",
+                        path,
+                    )
+                data = np.take(data, 0, axis=int(ax))
+            to_ras = _NRRD_SPACES.get(space or "ras", np.eye(4))
+            origin = np.asarray(header.get("space origin", np.zeros(3)), dtype=np.float64)
+            if origin.shape != (3,) or not np.all(np.isfinite(origin)):
+                raise FormatError(f"bad 'space origin' {origin!r}", path)
+            m = np.eye(4)
+            m[:3, :3] = directions[spatial].T
+            m[:3, 3] = origin
+            affine = to_ras @ m
+            meta["space"] = space or "unspecified"
+        else:
+            spacings = header.get("spacings")
+            sp = np.ones(ndim) if spacings is None else np.asarray(spacings, dtype=np.float64)
+            sp = np.where(np.isfinite(sp), sp, 1.0)
+            if ndim > 3:
+                data = _to_3d(data, path)
+            affine = np.diag([*sp[:3], 1.0]) if len(sp) >= 3 else np.eye(4)
+            meta["frame"] = "unknown (no NRRD space): axes taken as RAS"
+        return make_volume(data, affine, meta, path)
+
+
+# --- MetaImage -------------------------------------------------------------------------------------
+class _UnsupportedMetaImage(FormatError):
+    """A valid MetaImage variant the own parser does not handle (SimpleITK may)."""
+
+
+def _read_with_simpleitk(path: Path, why: FormatError) -> Volume:
+    try:
+        import SimpleITK as sitk
+    except ImportError:
+        raise FormatError(f"{why.problem}; install SimpleITK to read this MetaImage variant", path) from None
+    try:
+        img = sitk.ReadImage(str(path))
+    except Exception as exc:
+        raise FormatError(f"{why.problem}, and SimpleITK cannot read it either ({exc})", path) from exc
+    if img.GetDimension() != 3:
+        raise InputError(f"the image is {img.GetDimension()}D; a 3D volume is needed", path)
+    arr = sitk.GetArrayFromImage(img)  # (k, j, i[, channels])
+    data = np.moveaxis(arr, (0, 1, 2), (2, 1, 0)) if arr.ndim == 4 else arr.transpose(2, 1, 0)
+    lps = np.eye(4)
+    lps[:3, :3] = np.asarray(img.GetDirection(), dtype=np.float64).reshape(3, 3) * np.asarray(img.GetSpacing())
+    lps[:3, 3] = img.GetOrigin()
+    return make_volume(data, _LPS_TO_RAS @ lps, {"source_format": "metaimage", "reader": "SimpleITK"}, path)
+
+
+_MET_TYPES = {
+    "MET_UCHAR": np.uint8,
+    "MET_CHAR": np.int8,
+    "MET_USHORT": np.uint16,
+    "MET_SHORT": np.int16,
+    "MET_UINT": np.uint32,
+    "MET_INT": np.int32,
+    "MET_ULONG": np.uint64,
+    "MET_LONG": np.int64,
+    "MET_ULONG_LONG": np.uint64,
+    "MET_LONG_LONG": np.int64,
+    "MET_FLOAT": np.float32,
+    "MET_DOUBLE": np.float64,
+}
+
+
+def parse_metaimage_header(raw: bytes, path: Path) -> tuple[dict[str, str], int]:
+    """Parses the ``Key = Value`` header of a MetaImage file.
+
+    Returns the fields and the byte offset just past the ``ElementDataFile`` line (where LOCAL data start).
+    """
+    fields: dict[str, str] = {}
+    pos = 0
+    line_re = re.compile(rb"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*[=:]\s*(.*?)\s*$")
+    while pos < len(raw):
+        end = raw.find(b"\n", pos)
+        end = len(raw) if end < 0 else end
+        line = raw[pos:end]
+        pos = end + 1
+        if not line.strip():
+            continue
+        m = line_re.match(line.rstrip(b"\r"))
+        if m is None:
+            raise FormatError(f"not a MetaImage header line: {line[:60]!r}", path)
+        key = m.group(1).decode("ascii")
+        fields[key] = m.group(2).decode("utf-8", "replace")
+        if key == "ElementDataFile":
+            return fields, pos
+        if len(fields) > 200:
+            break
+    raise FormatError("MetaImage header without an ElementDataFile line (truncated or not MetaImage)", path)
+
+
+class MetaImageReader:
+    """MetaImage (.mha with attached data, .mhd + raw file): own parser, zlib-compressed data supported.
+
+    MetaImage positions are in LPS+ (the ITK convention): ``Offset`` is the first voxel's centre and
+    each triple of ``TransformMatrix`` is the direction of one voxel axis (i, then j, then k). Variants
+    the own parser does not handle (ASCII data, file lists, unusual element types) go to SimpleITK
+    when it is installed.
+    """
+
+    name = "mha"
+    suffixes = (".mha", ".mhd")
+
+    def can_read(self, path: Path) -> bool:
+        try:
+            with open(path, "rb") as fh:
+                head = fh.read(256)
+        except OSError:
+            return False
+        return b"ObjectType" in head or b"NDims" in head
+
+    def read(self, path: Path, **options: Any) -> Volume:
+        path = Path(path)
+        if options.get("series") is not None:
+            raise InputError("series= applies to DICOM folders only", "series")
+        try:
+            return self._read_own(path)
+        except _UnsupportedMetaImage as exc:
+            return _read_with_simpleitk(path, exc)
+
+    def _read_own(self, path: Path) -> Volume:
+        try:
+            with open(path, "rb") as fh:
+                head = fh.read(1 << 16)
+        except OSError as exc:
+            raise FormatError(f"cannot open ({exc})", path) from exc
+        fields, data_offset = parse_metaimage_header(head, path)
+
+        def ints(key: str, default: str | None = None) -> list[int]:
+            try:
+                return [int(v) for v in fields.get(key, default or "").split()]
+            except ValueError as exc:
+                raise FormatError(f"bad {key} {fields.get(key)!r}", path) from exc
+
+        def floats(key: str, default: str) -> np.ndarray:
+            try:
+                return np.array([float(v) for v in fields.get(key, default).split()], dtype=np.float64)
+            except ValueError as exc:
+                raise FormatError(f"bad {key} {fields.get(key)!r}", path) from exc
+
+        if fields.get("ObjectType", "Image").strip().lower() != "image":
+            raise FormatError(f"MetaImage ObjectType {fields.get('ObjectType')!r} is not an image", path)
+        ndims = ints("NDims", "0")
+        dims = ints("DimSize")
+        if len(ndims) != 1 or len(dims) != ndims[0] or not dims or min(dims) < 1:
+            raise FormatError(f"inconsistent NDims {fields.get('NDims')!r} / DimSize {fields.get('DimSize')!r}", path)
+        nd = ndims[0]
+        channels = ints("ElementNumberOfChannels", "1")[0]
+        etype = fields.get("ElementType", "").strip()
+        if etype not in _MET_TYPES:
+            raise _UnsupportedMetaImage(f"unsupported MetaImage ElementType {etype!r}", path)
+        dtype = np.dtype(_MET_TYPES[etype])
+        msb = fields.get("BinaryDataByteOrderMSB", fields.get("ElementByteOrderMSB", "False")).strip().lower() == "true"
+        dtype = dtype.newbyteorder(">" if msb else "<")
+        if fields.get("BinaryData", "True").strip().lower() != "true":
+            raise _UnsupportedMetaImage("ASCII MetaImage data (BinaryData = False) is not supported", path)
+        compressed = fields.get("CompressedData", "False").strip().lower() == "true"
+        n_values = int(np.prod(dims)) * channels
+        n_bytes = n_values * dtype.itemsize
+        source = fields["ElementDataFile"].strip()
+        try:
+            if source.upper() == "LOCAL":
+                with open(path, "rb") as fh:
+                    fh.seek(data_offset)
+                    payload = fh.read()
+            else:
+                if " " in source or "%" in source or source.upper().startswith("LIST"):
+                    raise _UnsupportedMetaImage(
+                        f"MetaImage ElementDataFile {source!r} (file lists) is not supported", path
+                    )
+                data_path = (path.parent / source).resolve()
+                if not data_path.is_file():
+                    raise FormatError(f"its data file {source!r} does not exist", path)
+                with open(data_path, "rb") as fh:
+                    payload = fh.read()
+                header_size = ints("HeaderSize", "0")[0]
+                if header_size == -1:
+                    payload = payload[len(payload) - n_bytes:] if not compressed else payload
+                elif header_size > 0:
+                    payload = payload[header_size:]
+        except OSError as exc:
+            raise FormatError(f"cannot read the image data ({exc})", path) from exc
+        if compressed:
+            try:
+                payload = zlib.decompress(payload)
+            except zlib.error as exc:
+                raise FormatError(f"corrupt or truncated compressed data ({exc})", path) from exc
+        if len(payload) < n_bytes:
+            raise FormatError(
+                f"truncated: the header announces {n_bytes} bytes of data ({' x '.join(map(str, dims))} "
+                f"{etype}), the file holds {len(payload)}",
+                path,
+            )
+        flat = np.frombuffer(payload[:n_bytes], dtype=dtype).astype(dtype.newbyteorder("="))
+        # file order: channel fastest, then i, then j, then k
+        data = flat.reshape((*dims[::-1], channels))
+        data = np.transpose(data, (*range(nd - 1, -1, -1), nd))
+        if channels == 1:
+            data = data[..., 0]
+        if nd != 3:
+            make_volume(data, np.eye(4), {}, path)  # raises the 2D / 4D error
+        spacing = floats("ElementSpacing", " ".join(["1"] * nd))
+        origin = floats("Offset", fields.get("Origin", fields.get("Position", "0 0 0")))
+        tm = floats("TransformMatrix", fields.get("Rotation", fields.get("Orientation", "1 0 0 0 1 0 0 0 1")))
+        if spacing.shape != (3,) or origin.shape != (3,) or tm.shape != (9,):
+            raise FormatError("ElementSpacing / Offset / TransformMatrix must hold 3 / 3 / 9 numbers", path)
+        lps = np.eye(4)
+        lps[:3, :3] = tm.reshape(3, 3).T * spacing  # triple a = direction of voxel axis a
+        lps[:3, 3] = origin
+        meta: dict[str, Any] = {"source_format": "metaimage"}
+        return make_volume(data, _LPS_TO_RAS @ lps, meta, path)
+
+
+NIFTI_READER = NiftiReader()
+NIFTI_WRITER = NiftiWriter()
+DICOM_READER = DicomReader()
+NRRD_READER = NrrdReader()
+MHA_READER = MetaImageReader()

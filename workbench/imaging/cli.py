@@ -1,0 +1,140 @@
+"""Sub-commands ``workbench phantom ...`` (synthetic cohort) and ``workbench volume info``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+from workbench.errors import InputError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("phantom", help="synthetic head-and-neck MRI cohort with tongue ground truth")
+    sub = p.add_subparsers(dest="phantom_command", metavar="ACTION")
+    p.set_defaults(func=lambda args: (p.print_help(), 1)[1])
+
+    c = sub.add_parser("cohort", help="generate a cohort (half male, half female) into a folder")
+    c.add_argument("--subjects", type=int, default=18, help="number of subjects (default 18)")
+    c.add_argument("--out", required=True, help="output folder (replaced atomically if it holds a cohort)")
+    c.add_argument("--seed", type=int, default=0, help="cohort seed (default 0)")
+    c.add_argument("--workers", type=int, default=None, help="processes (default: CPU count)")
+    c.add_argument("--spacing", type=float, default=None, help="voxel size in mm (default 0.94)")
+    c.add_argument("--tissues", action="store_true", help="also write each subject's tissue map")
+    c.set_defaults(func=_cmd_cohort)
+
+    s = sub.add_parser("subject", help="generate one subject into a folder")
+    s.add_argument("--id", default="M01", help="subject id, M.. (male) or F.. (female); default M01")
+    s.add_argument("--seed", type=int, default=None,
+                   help="subject seed (default: the seed this id gets in the cohort of --cohort-seed)")
+    s.add_argument("--cohort-seed", type=int, default=0)
+    s.add_argument("--out", required=True, help="output folder (must not exist or be empty)")
+    s.add_argument("--spacing", type=float, default=None, help="voxel size in mm (default 0.94)")
+    s.add_argument("--tissues", action="store_true", help="also write the tissue map")
+    s.add_argument("--stacks", action="store_true", help="also write the three simulated 3 mm stacks")
+    s.set_defaults(func=_cmd_subject)
+
+    f = sub.add_parser("figure", help="PNG of axial, coronal and sagittal slices with the tongue contour")
+    f.add_argument("--cohort", required=True, help="cohort folder")
+    f.add_argument("--subject", default="M01", help="subject id (default M01)")
+    f.add_argument("--out", required=True, help="PNG path")
+    f.add_argument("--point", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help="world point (mm) the slices pass through (default: the tongue's centroid)")
+    f.set_defaults(func=_cmd_figure)
+
+    v = subparsers.add_parser("volume", help="inspect volumes")
+    vsub = v.add_subparsers(dest="volume_command", metavar="ACTION")
+    v.set_defaults(func=lambda args: (v.print_help(), 1)[1])
+    i = vsub.add_parser("info", help="shape, spacing, orientation, bounds and value range of a volume")
+    i.add_argument("path", help="NIfTI / NRRD / MHA file or DICOM folder")
+    i.add_argument("--series", default=None, help="DICOM series (index, UID or description)")
+    i.add_argument("--json", action="store_true", help="print JSON")
+    i.set_defaults(func=_cmd_volume_info)
+
+
+def _options(args: argparse.Namespace) -> dict:
+    return {} if args.spacing is None else {"spacing": args.spacing}
+
+
+def _cmd_cohort(args: argparse.Namespace) -> int:
+    from workbench.imaging.phantom import load_cohort, write_cohort
+
+    t0 = time.perf_counter()
+    out = write_cohort(args.out, args.subjects, seed=args.seed, workers=args.workers, tissues=args.tissues,
+                       **_options(args))
+    elapsed = time.perf_counter() - t0
+    n = len(load_cohort(out))
+    print(f"wrote {n} subjects to {out}")
+    print(f"elapsed {elapsed:.1f} s ({elapsed / n:.2f} s per subject)")
+    return 0
+
+
+def _cmd_subject(args: argparse.Namespace) -> int:
+    from workbench.imaging.phantom import generate_subject
+    from workbench.imaging.phantom.cohort import save_volume, subject_seed, write_subject
+
+    sid = args.id
+    if not sid or sid[0] not in "MF" or not sid[1:].isdigit():
+        raise InputError(f"subject id must be M or F followed by digits (e.g. M01), got {sid!r}", "--id")
+    group = "male" if sid[0] == "M" else "female"
+    seed = subject_seed(args.cohort_seed, sid) if args.seed is None else args.seed
+    out = Path(args.out).absolute()
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise InputError("the output exists and is not an empty folder", out)
+    if not out.parent.is_dir():
+        raise InputError("the parent folder of the output does not exist", out)
+    t0 = time.perf_counter()
+    subject = generate_subject(sid, group, seed, **_options(args))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        write_subject(subject, tmp, tissues=args.tissues)
+        if args.stacks:
+            for st in subject.stacks:
+                save_volume(st, tmp / f"stack_{st.metadata['orientation']}.nii.gz")
+        if out.exists():
+            out.rmdir()
+        tmp.replace(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    print(f"wrote subject {sid} ({group}, seed {seed}) to {out} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _cmd_figure(args: argparse.Namespace) -> int:
+    from workbench.imaging.phantom.cohort import cohort_entry, read_nifti
+    from workbench.imaging.phantom.figure import save_subject_figure
+
+    entry = cohort_entry(args.cohort, args.subject)
+    image = read_nifti(entry.image)
+    from workbench.imaging.io import read_surface
+
+    verts, faces = read_surface(entry.surface)
+    desc = entry.load_description()
+    title = (f"synthetic subject {entry.id} ({entry.group}): T2-like isotropic reconstruction from three "
+             f"3 mm stacks; red = ground-truth tongue surface")
+    out = save_subject_figure(image, verts, faces, args.out, args.point, title=title)
+    print(f"wrote {out} (subject {entry.id}, seed {desc.get('seed')})")
+    return 0
+
+
+def _cmd_volume_info(args: argparse.Namespace) -> int:
+    from workbench.imaging.io import volume_info
+
+    series: str | int | None = args.series
+    if isinstance(series, str) and series.isdigit():
+        series = int(series)
+    info = volume_info(args.path, series=series)
+    if args.json:
+        print(json.dumps(info, indent=1, default=str))
+        return 0
+    for key, value in info.items():
+        if key == "metadata" and isinstance(value, dict):
+            for mk, mv in value.items():
+                print(f"  {mk}: {mv}")
+            continue
+        print(f"{key}: {value}")
+    return 0

@@ -1,0 +1,105 @@
+"""Baseline: plain intensity-based atlas registration between two subjects (a check of the cohort's difficulty).
+
+One subject's image is registered to another's with SimpleITK (a centred rigid+scale start from the image
+moments, an affine stage, then a B-spline stage, all with Mattes mutual information), and the source's
+tongue label is carried over with nearest-neighbour interpolation. If this alone reached the Dice of the
+thesis' interactive method (about 90 %), the cohort would be too easy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from workbench.errors import MissingDependencyError
+from workbench.imaging.volume import Volume
+
+
+@dataclass(frozen=True)
+class AtlasResult:
+    """Warped source label (uint8 volume on the target grid) and its Dice with the target's label (0..1)."""
+
+    warped_labels: Volume
+    dice: float
+    affine_dice: float
+
+
+def dice(a: np.ndarray, b: np.ndarray) -> float:
+    """Dice coefficient 2|A n B| / (|A| + |B|) of two label arrays (nonzero = inside), 0..1."""
+    a = np.asarray(a) > 0
+    b = np.asarray(b) > 0
+    total = int(a.sum()) + int(b.sum())
+    return 1.0 if total == 0 else 2.0 * int(np.logical_and(a, b).sum()) / total
+
+
+def _to_sitk(volume: Volume, dtype: type = np.float32):  # type: ignore[no-untyped-def]
+    import SimpleITK as sitk
+
+    img = sitk.GetImageFromArray(np.ascontiguousarray(np.transpose(volume.data, (2, 1, 0))).astype(dtype))
+    a = volume.affine
+    spacing = np.linalg.norm(a[:3, :3], axis=0)
+    direction = a[:3, :3] / spacing
+    # SimpleITK uses LPS physical coordinates; RAS -> LPS flips x and y
+    flip = np.diag([-1.0, -1.0, 1.0])
+    img.SetSpacing([float(s) for s in spacing])
+    img.SetDirection([float(v) for v in (flip @ direction).reshape(-1)])
+    img.SetOrigin([float(v) for v in flip @ a[:3, 3]])
+    return img
+
+
+def register_labels(source_image: Volume, source_labels: Volume, target_image: Volume,
+                    target_labels: Volume | None = None, *, bspline_mesh: int = 5,
+                    iterations: int = 60, sampling: float = 0.1, seed: int = 0) -> AtlasResult:
+    """Registers ``source_image`` to ``target_image`` (affine, then B-spline with ``bspline_mesh`` control
+    cells per axis; Mattes MI with ``sampling`` of the voxels) and warps ``source_labels`` (nearest neighbour)."""
+    try:
+        import SimpleITK as sitk
+    except ImportError as exc:  # pragma: no cover
+        raise MissingDependencyError("the atlas baseline needs SimpleITK (pip install SimpleITK)") from exc
+
+    fixed = _to_sitk(target_image)
+    moving = _to_sitk(source_image)
+    labels = _to_sitk(source_labels, np.uint8)
+
+    def method() -> sitk.ImageRegistrationMethod:
+        r = sitk.ImageRegistrationMethod()
+        r.SetMetricAsMattesMutualInformation(numberOfHistogramBins=48)
+        r.SetMetricSamplingStrategy(r.RANDOM)
+        r.SetMetricSamplingPercentage(sampling, seed)
+        r.SetInterpolator(sitk.sitkLinear)
+        r.SetShrinkFactorsPerLevel([4, 2, 1])
+        r.SetSmoothingSigmasPerLevel([2.0, 1.0, 0.0])
+        r.SmoothingSigmasAreSpecifiedInPhysicalUnitsOff()
+        return r
+
+    init = sitk.CenteredTransformInitializer(fixed, moving, sitk.AffineTransform(3),
+                                             sitk.CenteredTransformInitializerFilter.MOMENTS)
+    reg = method()
+    reg.SetOptimizerAsRegularStepGradientDescent(learningRate=1.0, minStep=1e-4, numberOfIterations=iterations,
+                                                 relaxationFactor=0.6, gradientMagnitudeTolerance=1e-8)
+    reg.SetOptimizerScalesFromPhysicalShift()
+    reg.SetInitialTransform(init, inPlace=False)
+    affine = reg.Execute(fixed, moving)
+
+    bs = sitk.BSplineTransformInitializer(fixed, [bspline_mesh] * 3)
+    reg2 = method()
+    reg2.SetShrinkFactorsPerLevel([2, 1])
+    reg2.SetSmoothingSigmasPerLevel([1.0, 0.0])
+    reg2.SetOptimizerAsLBFGSB(gradientConvergenceTolerance=1e-5, numberOfIterations=iterations,
+                              maximumNumberOfCorrections=5, maximumNumberOfFunctionEvaluations=2 * iterations)
+    reg2.SetMovingInitialTransform(affine)
+    reg2.SetInitialTransform(bs, inPlace=True)
+    reg2.Execute(fixed, moving)
+    total = sitk.CompositeTransform([affine, bs])
+
+    def warp(tf: sitk.Transform) -> np.ndarray:
+        out = sitk.Resample(labels, fixed, tf, sitk.sitkNearestNeighbor, 0, sitk.sitkUInt8)
+        return np.transpose(sitk.GetArrayFromImage(out), (2, 1, 0)).astype(np.uint8)
+
+    warped = warp(total)
+    warped_affine = warp(affine)
+    vol = Volume(warped, target_image.affine.copy(), {"kind": "labels", "source_format": "atlas"})
+    ref = None if target_labels is None else target_labels.data
+    return AtlasResult(vol, float("nan") if ref is None else dice(warped, ref),
+                       float("nan") if ref is None else dice(warped_affine, ref))

@@ -1,0 +1,284 @@
+"""Writing and reading a generated cohort.
+
+Layout of ``out_dir`` (see ``notes: CONTRACTS``)::
+
+    cohort.json            {"format": "workbench.cohort", "version": 1, "seed": S, "subjects": [...]}
+    M01/image.nii.gz       isotropic reconstruction, float32
+    M01/labels.nii.gz      uint8, 1 = tongue
+    M01/tongue.ply         watertight ground-truth surface (mm, outward normals)
+    M01/subject.json       the subject's parameters and facts
+    ...
+
+The cohort is written into a temporary folder next to ``out_dir`` and renamed into place when complete,
+so a failure leaves no partial cohort behind (and a previous cohort at ``out_dir`` stays intact).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gzip
+import json
+import logging
+import os
+import shutil
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from workbench.errors import FormatError, InputError
+from workbench.imaging.phantom.subject import DEFAULT_FOV_MM, IN_PLANE_MM, PhantomSubject, generate_subject
+from workbench.imaging.volume import Volume
+from workbench.types import StrPath
+
+log = logging.getLogger(__name__)
+
+COHORT_FORMAT = "workbench.cohort"
+COHORT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class CohortEntry:
+    """One subject of a cohort on disk (paths resolved)."""
+
+    id: str
+    group: str
+    image: Path
+    labels: Path
+    surface: Path
+    description: Path
+
+    def load_description(self) -> dict[str, Any]:
+        return json.loads(self.description.read_text())
+
+
+def subject_ids(n_subjects: int) -> list[tuple[str, str]]:
+    """(id, group) pairs: ceil(n/2) males M01.., then floor(n/2) females F01.."""
+    n_m = (n_subjects + 1) // 2
+    n_f = n_subjects // 2
+    return [(f"M{i:02d}", "male") for i in range(1, n_m + 1)] + [(f"F{i:02d}", "female") for i in range(1, n_f + 1)]
+
+
+def subject_seed(cohort_seed: int, subject_id: str) -> int:
+    """The seed of one subject, from the cohort's seed and the subject's id (independent of cohort size)."""
+    group_code = {"M": 0, "F": 1}[subject_id[0]]
+    return int(np.random.SeedSequence([int(cohort_seed), group_code, int(subject_id[1:])]).generate_state(1)[0])
+
+
+# --- file writers (deterministic bytes) -------------------------------------------------------------
+def save_volume(volume: Volume, path: Path) -> None:
+    """Writes ``volume`` as NIfTI-1 (.nii.gz), byte-for-byte reproducible (through the workbench's
+    ``volume_writers`` when installed; else directly, with a gzip header without a time stamp)."""
+    try:
+        from workbench.imaging.io import write_volume
+        from workbench.registry import registry
+
+        if registry().plugins("volume_writers"):
+            write_volume(volume, path)
+            return
+    except ImportError:
+        pass
+    import nibabel as nib
+
+    data = volume.data
+    img = nib.Nifti1Image(data, volume.affine)
+    img.header.set_xyzt_units("mm")
+    img.set_qform(volume.affine, code=1)
+    img.set_sform(volume.affine, code=1)
+    if data.dtype == np.uint8:
+        img.header.set_intent("label")
+    raw = img.to_bytes()
+    with open(path, "wb") as fh, gzip.GzipFile(fileobj=fh, mode="wb", compresslevel=1, mtime=0, filename="") as gz:
+        gz.write(raw)
+
+
+def save_surface(vertices: np.ndarray, faces: np.ndarray, path: Path) -> None:
+    """Writes a binary PLY surface (mm)."""
+    try:
+        from workbench.imaging.io import write_surface
+        from workbench.registry import registry
+
+        if registry().plugins("mesh_writers"):
+            write_surface(vertices, faces, path)
+            return
+    except ImportError:
+        pass
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    path.write_bytes(mesh.export(file_type="ply"))
+
+
+def _write_json(obj: Any, path: Path) -> None:
+    path.write_text(json.dumps(obj, indent=1, sort_keys=False) + "\n")
+
+
+def write_subject(subject: PhantomSubject, folder: Path, tissues: bool = False) -> dict[str, str]:
+    """Writes one subject's files into ``folder`` (created); returns its cohort.json entry (relative paths)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    save_volume(subject.image, folder / "image.nii.gz")
+    save_volume(subject.labels, folder / "labels.nii.gz")
+    save_surface(subject.tongue_vertices, subject.tongue_faces, folder / "tongue.ply")
+    if tissues:
+        save_volume(subject.tissues, folder / "tissues.nii.gz")
+    _write_json(subject.description, folder / "subject.json")
+    sid = subject.subject_id
+    entry = {"id": sid, "group": subject.group, "image": f"{sid}/image.nii.gz", "labels": f"{sid}/labels.nii.gz",
+             "surface": f"{sid}/tongue.ply", "description": f"{sid}/subject.json"}
+    if tissues:
+        entry["tissues"] = f"{sid}/tissues.nii.gz"
+    return entry
+
+
+def _make_subject(args: tuple[str, str, str, int, dict[str, Any], bool]) -> dict[str, str]:
+    tmp, sid, group, seed, options, tissues = args
+    subject = generate_subject(sid, group, seed, **options)
+    return write_subject(subject, Path(tmp) / sid, tissues)
+
+
+# --- cohort -----------------------------------------------------------------------------------------
+def _check_out_dir(out: Path) -> None:
+    parent = out.parent
+    if not parent.is_dir():
+        raise InputError("the parent folder of the output does not exist", out)
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError("the output folder's parent is not writable", out)
+    if out.exists():
+        if not out.is_dir():
+            raise InputError("the output exists and is not a folder", out)
+        if any(out.iterdir()) and not (out / "cohort.json").is_file():
+            raise InputError("the output folder is not empty and holds no cohort.json; refusing to replace it", out)
+        if not os.access(out, os.W_OK):
+            raise InputError("the existing output folder is not writable", out)
+
+
+def write_cohort(out_dir: StrPath, n_subjects: int = 18, seed: int = 0, workers: int | None = None, *,
+                 spacing: float = IN_PLANE_MM, fov_mm: tuple[float, float, float] = DEFAULT_FOV_MM,
+                 recon_iterations: int = 2, tissues: bool = False) -> Path:
+    """Generates ``n_subjects`` subjects (half male, half female) and writes them to ``out_dir``; returns it.
+
+    workers: processes (default: the machine's CPU count, at most n_subjects; 1 = in this process).
+    spacing, fov_mm, recon_iterations: see :func:`generate_subject`. tissues: also write each subject's
+    tissue map (tissues.nii.gz). An existing cohort at ``out_dir`` is replaced only once the new one is
+    complete.
+    """
+    if isinstance(n_subjects, bool) or not isinstance(n_subjects, (int, np.integer)) or n_subjects < 1:
+        raise InputError(f"the number of subjects must be a positive integer, got {n_subjects!r}", "n_subjects")
+    if n_subjects > 198:
+        raise InputError(f"at most 198 subjects (ids M01..M99, F01..F99), got {n_subjects}", "n_subjects")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"seed must be a non-negative integer, got {seed!r}", "seed")
+    if workers is not None and (not isinstance(workers, (int, np.integer)) or workers < 1):
+        raise InputError(f"workers must be a positive integer, got {workers!r}", "workers")
+    out = Path(out_dir).expanduser().absolute()
+    _check_out_dir(out)
+    n_workers = min(int(workers or os.cpu_count() or 1), int(n_subjects))
+    options = {"spacing": float(spacing), "fov_mm": tuple(float(v) for v in fov_mm),
+               "recon_iterations": int(recon_iterations)}
+    ids = subject_ids(int(n_subjects))
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    except OSError as exc:
+        raise InputError(f"cannot write next to the output folder ({exc.strerror})", out) from None
+    try:
+        jobs = [(str(tmp), sid, group, subject_seed(seed, sid), options, tissues) for sid, group in ids]
+        if n_workers == 1:
+            entries = [_make_subject(j) for j in jobs]
+        else:
+            with ProcessPoolExecutor(max_workers=n_workers) as pool:
+                entries = list(pool.map(_make_subject, jobs))
+        cohort = {"format": COHORT_FORMAT, "version": COHORT_VERSION, "seed": int(seed),
+                  "generator": {"spacing_mm": options["spacing"], "fov_mm": list(options["fov_mm"]),
+                                "recon_iterations": options["recon_iterations"]},
+                  "subjects": entries}
+        _write_json(cohort, tmp / "cohort.json")
+        _replace_dir(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    log.info("wrote %d subjects to %s", n_subjects, out)
+    return out
+
+
+def _replace_dir(new: Path, out: Path) -> None:
+    """Moves the complete folder ``new`` to ``out``, replacing a previous one only after the move succeeded."""
+    old: Path | None = None
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        os.replace(out, old / "cohort")
+    try:
+        os.replace(new, out)
+    except BaseException:
+        if old is not None:
+            os.replace(old / "cohort", out)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+    with contextlib.suppress(OSError):
+        os.chmod(out, 0o755)
+
+
+def load_cohort(cohort_dir: StrPath) -> list[CohortEntry]:
+    """Reads ``cohort_dir/cohort.json``; returns the subjects with resolved paths (checked to exist)."""
+    folder = Path(cohort_dir)
+    index = folder / "cohort.json"
+    if not index.is_file():
+        raise InputError("no cohort.json in this folder (make one with `workbench phantom cohort`)", folder)
+    try:
+        data = json.loads(index.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise FormatError(f"not valid JSON ({exc})", index) from None
+    if not isinstance(data, dict) or data.get("format") != COHORT_FORMAT:
+        raise FormatError(f"not a cohort file (format must be {COHORT_FORMAT!r})", index)
+    if data.get("version") != COHORT_VERSION:
+        raise FormatError(f"unsupported cohort version {data.get('version')!r} (this workbench reads "
+                          f"{COHORT_VERSION})", index)
+    entries = []
+    for s in data.get("subjects", []):
+        try:
+            e = CohortEntry(id=str(s["id"]), group=str(s["group"]), image=folder / s["image"],
+                            labels=folder / s["labels"], surface=folder / s["surface"],
+                            description=folder / s["description"])
+        except (KeyError, TypeError) as exc:
+            raise FormatError(f"subject entry {s!r} lacks {exc}", index) from None
+        for p in (e.image, e.labels, e.surface, e.description):
+            if not p.is_file():
+                raise InputError(f"subject {e.id}: missing file {p.name}", p)
+        entries.append(e)
+    return entries
+
+
+def cohort_entry(cohort_dir: StrPath, subject_id: str) -> CohortEntry:
+    """The entry of ``subject_id`` in the cohort at ``cohort_dir``."""
+    for e in load_cohort(cohort_dir):
+        if e.id == subject_id:
+            return e
+    ids = ", ".join(e.id for e in load_cohort(cohort_dir))
+    raise InputError(f"no subject {subject_id!r} in the cohort (subjects: {ids})", "subject")
+
+
+def read_nifti(path: Path) -> Volume:
+    """Reads a NIfTI file written by :func:`save_volume` (through the workbench's readers when installed)."""
+    try:
+        from workbench.imaging.io import read_volume
+        from workbench.registry import registry
+
+        if registry().plugins("volume_readers"):
+            return read_volume(path)
+    except ImportError:
+        pass
+    import nibabel as nib
+
+    try:
+        img = nib.load(str(path))
+        data = np.asarray(img.dataobj)
+    except Exception as exc:
+        raise FormatError(f"cannot read NIfTI ({exc})", path) from None
+    return Volume(data, img.affine, {"source_format": "nifti"})
+
+
+__all__ = ["CohortEntry", "cohort_entry", "load_cohort", "read_nifti", "save_volume", "subject_ids",
+           "subject_seed", "write_cohort"]
