@@ -48,7 +48,7 @@ class ActivationQP:
         return sp.csc_matrix(np.triu(p)), q
 
     def solve(self, h: np.ndarray, v: np.ndarray, a_prev: np.ndarray | None = None,
-              flag_ratio: float = 0.5) -> QPResult:
+              flag_ratio: float = 0.9) -> QPResult:
         """Solve for ``h`` (m, n), ``v`` (m,); ``flag_ratio``: flag when |v - H a| > ratio |v|."""
         import osqp
 

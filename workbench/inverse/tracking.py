@@ -101,7 +101,7 @@ class TrackingController:
 
     def __init__(self, model, targets: PointTrajectories, controls: Sequence[str] | None = None, *,
                  alpha: float = 0.01, beta: float = 0.01, symmetric: bool = False, h: float = 0.01,
-                 tau: float = 0.01, iterations: int = 3) -> None:
+                 tau: float = 0.01, iterations: int = 3, tolerance: float = 1e-3) -> None:
         self.model = model
         self.targets = targets
         nm = len(model.marker_positions())
@@ -123,7 +123,8 @@ class TrackingController:
         self.qp = ActivationQP(len(self.reduced), alpha, beta)
         self.t0 = float(model.state.time)
         self.delta = 0.01  #: activation step of the force columns' finite differences
-        self.iterations = int(iterations)  #: QP / relinearisation rounds per step
+        self.iterations = int(iterations)  #: QP / relinearisation rounds per step (at most)
+        self.tolerance = float(tolerance)  #: stop the rounds when no activation changes by more
 
     def _linearised_step(self, a_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Passive-at-a_prev next velocities u(a_prev) (ndof,) and Hu (ndof, nc) = du/da at a_prev.
@@ -164,7 +165,7 @@ class TrackingController:
             vbar = vstar - np.asarray(jm @ u_lin).ravel() + hv @ a_lin
             scale = np.linalg.norm(hv) or 1.0
             res = self.qp.solve(hv / scale, vbar / scale, a_prev_reduced)
-            converged = np.max(np.abs(res.activations - a_lin)) < 1e-4
+            converged = np.max(np.abs(res.activations - a_lin)) < self.tolerance
             a_lin = res.activations
             flagged = res.flagged
             if converged:
