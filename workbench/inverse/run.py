@@ -45,12 +45,13 @@ def _fresh_model():
 
 def run_synthetic(*, alpha: float = 1e-3, beta: float = 1e-3, noise_mm: float = 0.2, n_markers: int = 32,
                   h: float = 0.01, radius_mm: float = 2.0, controls: Sequence[str] = TONGUE_EXCITERS,
-                  seed: int = 0, iterations: int = 3, progress: Callable[[float, str], None] | None = None) -> SyntheticReport:
+                  seed: int = 0, iterations: int = 3, n_frames: int = 26,
+                  pattern: dict[str, tuple[float, float, float]] | None = None, progress: Callable[[float, str], None] | None = None) -> SyntheticReport:
     """Simulate the /@-gis/-like case on the built-in generic model and recover its activations."""
     report = progress or (lambda f, m: None)
     fe_true, _ = _fresh_model()
     t0 = time.perf_counter()
-    case = simulate_case(fe_true, h=h, noise_mm=noise_mm, seed=seed,
+    case = simulate_case(fe_true, h=h, noise_mm=noise_mm, seed=seed, pattern=pattern, n_frames=n_frames,
                          progress=lambda f: report(0.3 * f, "forward simulation of the known pattern"))
     t_fwd = time.perf_counter() - t0
     fe, _ = _fresh_model()

@@ -99,12 +99,12 @@ def fields_from_nodes(rest: np.ndarray, paths: np.ndarray, spacing: float = 2.0,
 
 
 def simulate_case(fe, h: float = 0.01, noise_mm: float = 0.2, seed: int = 0,
-                  pattern: dict[str, tuple[float, float, float]] | None = None,
+                  pattern: dict[str, tuple[float, float, float]] | None = None, n_frames: int = N_FRAMES,
                   progress=None) -> SyntheticCase:
     """Forward-simulate the pattern on the FE model ``fe`` (its state advances) and sample the fields."""
     from workbench.fem import step
 
-    duration = (N_FRAMES - 1) * FRAME_INTERVAL
+    duration = (n_frames - 1) * FRAME_INTERVAL
     n_steps = int(round(duration / h))
     step_times = fe.state.time + h * np.arange(n_steps + 1)
     t0 = step_times[0]
@@ -112,7 +112,7 @@ def simulate_case(fe, h: float = 0.01, noise_mm: float = 0.2, seed: int = 0,
     for k in truth:
         if k not in fe.control_names:
             raise KeyError(f"the model has no control {k!r}")
-    frame_times = np.arange(N_FRAMES) * FRAME_INTERVAL
+    frame_times = np.arange(n_frames) * FRAME_INTERVAL
     x_steps = [fe.state.x.copy()]
     for k in range(n_steps):
         step(fe, h, {c: float(v[k + 1]) for c, v in truth.items()})
