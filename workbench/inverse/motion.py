@@ -18,6 +18,7 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -243,7 +244,9 @@ def read_trajectories_csv(path: StrPath, frame_interval: float | None = None) ->
         raise FormatError(f"bad value: {exc}", path) from None
     if np.isnan(pos).any():
         raise FormatError("some points are missing in some frames", path)
-    times = np.asarray(keys, dtype=float) if key == "time" else np.asarray(keys, dtype=float) * float(frame_interval)
+    times = np.asarray(keys, dtype=float)
+    if key == "frame":
+        times = times * float(frame_interval or 0.0)
     return PointTrajectories(pos, times)
 
 
@@ -268,6 +271,7 @@ def read_series(path: StrPath, frame_interval: float | None = None) -> Displacem
     if name.endswith((".nii", ".nii.gz")):
         import nibabel as nib
 
+        img: Any
         try:
             img = nib.load(str(path))
             data = np.asarray(img.dataobj, dtype=np.float64)

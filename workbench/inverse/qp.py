@@ -9,6 +9,7 @@ stacked system [H; sqrt(alpha) I; sqrt(beta) I] a ~ [v; 0; sqrt(beta) a_prev], w
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -39,7 +40,7 @@ class ActivationQP:
         self.beta = float(beta)
         self.eps = eps
         self.max_iter = max_iter
-        self._solver = None
+        self._solver: Any = None
         self._last: FloatArray | None = None
 
     def _matrices(self, h: np.ndarray, v: np.ndarray, a_prev: np.ndarray):

@@ -114,11 +114,11 @@ def simulate_case(fe, h: float = 0.01, noise_mm: float = 0.2, seed: int = 0,
             raise KeyError(f"the model has no control {k!r}")
     frame_times = np.arange(n_frames) * FRAME_INTERVAL
     x_steps = [fe.state.x.copy()]
-    for k in range(n_steps):
-        step(fe, h, {c: float(v[k + 1]) for c, v in truth.items()})
+    for n in range(n_steps):
+        step(fe, h, {c: float(v[n + 1]) for c, v in truth.items()})
         x_steps.append(fe.state.x.copy())
         if progress is not None:
-            progress((k + 1) / n_steps)
+            progress((n + 1) / n_steps)
     xs = np.asarray(x_steps) / MM  # (S + 1, n, 3) mm
     # node paths at the frame times (linear between the 10 ms steps)
     paths = np.stack([

@@ -125,7 +125,7 @@ def save_mesh_npz(mesh: Mesh, path: StrPath) -> Path:
     fd, tmp = _atomic_target(path)
     try:
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
+            np.savez(fh, **arrays)  # type: ignore[arg-type]
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -153,10 +153,10 @@ def load_mesh(path: StrPath) -> Mesh:
     except Exception as exc:  # meshio raises many types for bad files
         raise InputError(f"cannot read mesh: {exc}", path) from None
     back = {v: k for k, v in MESHIO_NAMES.items()}
-    cells: dict[str, list[np.ndarray]] = {}
+    blocks: dict[str, list[np.ndarray]] = {}
     for block in m.cells:
         if block.type in back:
-            cells.setdefault(back[block.type], []).append(block.data)
-    if not cells:
+            blocks.setdefault(back[block.type], []).append(block.data)
+    if not blocks:
         raise InputError("the file holds no hexahedra, wedges, pyramids or tetrahedra", path)
-    return Mesh(m.points[:, :3], {t: np.vstack(c) for t, c in cells.items()})
+    return Mesh(m.points[:, :3], {t: np.vstack(c) for t, c in blocks.items()})

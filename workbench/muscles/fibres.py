@@ -135,7 +135,7 @@ class MuscleSet:
         try:
             d = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as exc:
-            raise FormatError(f"cannot read muscle set: {exc}", path) from None
+            raise FormatError(f"cannot read muscle set: {exc}", str(path)) from None
         return cls.from_json(d, str(path))
 
 
