@@ -3,12 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
-
-
-def _progress(frac: float, msg: str = "") -> None:
-    print(f"\r[{'#' * int(30 * frac):<30}] {100 * frac:5.1f} % {msg:<40}", end="", file=sys.stderr, flush=True)
 
 
 def _cmd_synthetic(args: argparse.Namespace) -> int:
@@ -63,8 +58,11 @@ def _cmd_track(args: argparse.Namespace) -> int:
     controls = args.controls.split(",") if args.controls else list(TONGUE_EXCITERS)
     ctl = TrackingController(fe, targets, controls, alpha=args.alpha, beta=args.beta, h=args.h,
                              symmetric=args.symmetric)
-    res = ctl.run(progress=_progress)
-    print(file=sys.stderr)
+    from workbench.progress import ProgressBar
+
+    bar = ProgressBar()
+    res = ctl.run(progress=lambda f: bar(f, "inverse simulation"))
+    bar.done()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     print(tracking_table({Path(args.motion).name: res.summary(targets.times)}))

@@ -3,12 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
-
-
-def _progress(frac: float, msg: str) -> None:
-    print(f"\r[{'#' * int(30 * frac):<30}] {100 * frac:5.1f} % {msg:<45}", end="", file=sys.stderr, flush=True)
 
 
 def run_demo(args: argparse.Namespace) -> int:
@@ -25,8 +20,11 @@ def run_demo(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     alpha = float(getattr(args, "alpha", 1e-3) or 1e-3)
     beta = float(getattr(args, "beta", 1e-3) or 1e-3)
-    rep = run_synthetic(alpha=alpha, beta=beta, seed=int(getattr(args, "seed", 0) or 0), progress=_progress)
-    print(file=sys.stderr)
+    from workbench.progress import ProgressBar
+
+    bar = ProgressBar()
+    rep = run_synthetic(alpha=alpha, beta=beta, seed=int(getattr(args, "seed", 0) or 0), progress=bar)
+    bar.done()
     res = rep.result
     print("synthetic /@-gis/-like case on the built-in generic model: 26 frames, 36 ms, 32 markers (left half), "
           f"noise {rep.settings['noise_mm']} mm")

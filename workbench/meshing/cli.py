@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -13,15 +12,13 @@ def _cmd_mesh_surface(args: argparse.Namespace) -> int:
     from workbench.meshing.export import write_feb, write_vtu
     from workbench.meshing.mixed import mesh_surface
     from workbench.meshing.quality import format_quality_table
+    from workbench.progress import ProgressBar
 
     v, f = read_surface(args.surface)
     t0 = time.perf_counter()
-
-    def progress(frac: float, msg: str) -> None:
-        print(f"\r[{'#' * int(20 * frac):<20}] {msg:<40}", end="", file=sys.stderr, flush=True)
-
-    res = mesh_surface(v, f, args.size, min_fill=args.min_fill, progress=progress)
-    print(file=sys.stderr)
+    bar = ProgressBar()
+    res = mesh_surface(v, f, args.size, min_fill=args.min_fill, progress=bar)
+    bar.done()
     dt = time.perf_counter() - t0
     print(f"meshed {args.surface} at {args.size} mm in {dt:.2f} s: {res.mesh.n_nodes} nodes, {res.mesh.n_elements} elements")
     print(format_quality_table(res.quality))

@@ -15,19 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench.fem.mesh import CELL_TYPES, Mesh
+from workbench.fem.quality import CORNERS as FE_CORNERS
 from workbench.types import FloatArray
 
-#: element type -> (corners, 4) rows (node, a, b, c): Jacobian = det(x_a - x_n, x_b - x_n, x_c - x_n).
-CORNERS: dict[str, np.ndarray] = {
-    "hex8": np.array(
-        [[0, 1, 3, 4], [1, 2, 0, 5], [2, 3, 1, 6], [3, 0, 2, 7],
-         [4, 7, 5, 0], [5, 4, 6, 1], [6, 5, 7, 2], [7, 6, 4, 3]]
-    ),
-    "wedge6": np.array([[0, 2, 1, 3], [1, 0, 2, 4], [2, 1, 0, 5], [3, 4, 5, 0], [4, 5, 3, 1], [5, 3, 4, 2]]),
-    "pyr5": np.array([[0, 1, 3, 4], [1, 2, 0, 4], [2, 3, 1, 4], [3, 0, 2, 4],
-                      [4, 1, 0, 3], [4, 2, 1, 0], [4, 3, 2, 1], [4, 0, 3, 2]]),
-    "tet4": np.array([[0, 1, 2, 3]]),
-}
+#: element type -> (corners, 4) rows (node, a, b, c): Jacobian = det(x_a - x_n, x_b - x_n, x_c - x_n);
+#: the FE core's table, shared.
+CORNERS = FE_CORNERS
 
 
 def corner_jacobians(nodes: np.ndarray, conn: np.ndarray, cell_type: str) -> FloatArray:
@@ -65,7 +58,7 @@ def jacobian_ratio(nodes: np.ndarray, conn: np.ndarray, cell_type: str) -> Float
 
 def tet_volumes(nodes: np.ndarray, tets: np.ndarray) -> FloatArray:
     """(m,) float signed volumes of VTK-ordered tetrahedra."""
-    return corner_jacobians(nodes, tets, "tet4")[:, 0] / 6.0
+    return corner_jacobians(nodes, tets, "tet4")[:, 0] / 6.0  # corner 0 of the shared table
 
 
 def tet_aspect_ratio(nodes: np.ndarray, tets: np.ndarray) -> FloatArray:
