@@ -63,13 +63,25 @@ def _cmd_cohort(args: argparse.Namespace) -> int:
     from workbench.imaging.phantom import load_cohort, write_cohort
 
     t0 = time.perf_counter()
+    cpu0 = _cpu_seconds()
     out = write_cohort(args.out, args.subjects, seed=args.seed, workers=args.workers, tissues=args.tissues,
                        **_options(args))
     elapsed = time.perf_counter() - t0
+    cpu = _cpu_seconds() - cpu0
     n = len(load_cohort(out))
     print(f"wrote {n} subjects to {out}")
-    print(f"elapsed {elapsed:.1f} s ({elapsed / n:.2f} s per subject)")
+    print(f"elapsed {elapsed:.1f} s ({elapsed / n:.2f} s per subject); CPU time {cpu:.1f} s "
+          f"({cpu / n:.2f} s per subject)")
     return 0
+
+
+def _cpu_seconds() -> float:
+    """User + system CPU seconds of this process and its finished children (the worker processes)."""
+    import resource
+
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def _cmd_subject(args: argparse.Namespace) -> int:

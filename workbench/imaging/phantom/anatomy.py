@@ -50,6 +50,8 @@ TISSUE_CODES = {
 #: Tissue whose intensity key differs from its class name.
 _INTENSITY_OF = {"airway": "air"}
 
+_GENIO_ROT = sdf.rotation_x(-0.6435)  # long axis along (0, 0.8, -0.6): anterior-inferior
+
 #: Temporomandibular joint axis: a line parallel to x through this point (anatomical frame, mm).
 TMJ = (0.0, -38.0, 26.0)
 
@@ -174,19 +176,30 @@ class Oropharynx:
         qx = qx / sx
         qy = qy / sy
         qz = qz / sz
-        body = sdf.ellipsoid(qx, qy, qz, (0.0, 5.0, 0.0), (23.0, 34.0, 17.0 * self.t_dorsum))
+        # the blade thins towards the tip: heights shrink by up to 40 % over the anterior half
+        taper = 1.0 - 0.4 * np.clip((qy - 5.0) / 34.0, 0.0, 1.0)
+        body = sdf.ellipsoid(qx, qy, (qz + 4.0 * (1.0 - taper)) / taper, (0.0, 5.0, 0.0),
+                             (23.0, 34.0, 17.0 * self.t_dorsum)) * taper
         root = sdf.ellipsoid(qx, qy, qz, (0.0, -13.0, -17.0 + self.t_root), (21.0, 17.0, 21.0))
-        genio = sdf.ellipsoid(qx, qy, qz, (0.0, 15.0, -19.0), (12.5, 24.0, 12.0))
+        # genioglossus fan: from the genial tubercle (anterior, low) up and back into the body
+        genio = sdf.oriented_ellipsoid(qx, qy, qz, (0.0, 13.0, -16.0), (12.5, 26.0, 10.0), _GENIO_ROT)
         d = sdf.smooth_union(sdf.smooth_union(body, root, 8.0), genio, 7.0)
         return d * float(np.min(self.t_scale))
 
     def tongue(self, x: Array, y: Array, z: Array) -> Array:
         """The tongue: where the warped shape would enter bone or teeth, it yields (it rests against them)."""
         d = self.tongue_raw(x, y, z)
-        bone = np.minimum(self.maxilla(x, y, z), self.mandible(x, y, z))
-        bone = np.minimum(bone, np.minimum(self.upper_teeth(x, y, z), self.lower_teeth(x, y, z)))
-        bone = np.minimum(bone, self.hyoid(x, y, z))
-        return sdf.subtraction(d, bone - 0.8)
+        # bone only matters near or inside the tongue: farther out the distance stays positive anyway
+        near = d < 3.0
+        if not near.any():
+            return d
+        xb, yb, zb = (np.broadcast_to(c, d.shape)[near] for c in (x, y, z))
+        bone = np.minimum(self.maxilla(xb, yb, zb), self.mandible(xb, yb, zb))
+        bone = np.minimum(bone, np.minimum(self.upper_teeth(xb, yb, zb), self.lower_teeth(xb, yb, zb)))
+        bone = np.minimum(bone, self.hyoid(xb, yb, zb))
+        out = np.array(d, copy=True)
+        out[near] = sdf.subtraction(d[near], bone - 0.8)
+        return out
 
     def tongue_modulation(self, x: Array, y: Array, z: Array, d: Array) -> Array:
         """Brighter midline lingual septum (fibro-fatty) inside the tongue, away from its surface."""

@@ -23,6 +23,7 @@ class AtlasResult:
     warped_labels: Volume
     dice: float
     affine_dice: float
+    identity_dice: float
 
 
 def dice(a: np.ndarray, b: np.ndarray) -> float:
@@ -99,7 +100,8 @@ def register_labels(source_image: Volume, source_labels: Volume, target_image: V
 
     warped = warp(total)
     warped_affine = warp(affine)
+    warped_identity = warp(sitk.Transform(3, sitk.sitkIdentity))
     vol = Volume(warped, target_image.affine.copy(), {"kind": "labels", "source_format": "atlas"})
     ref = None if target_labels is None else target_labels.data
-    return AtlasResult(vol, float("nan") if ref is None else dice(warped, ref),
-                       float("nan") if ref is None else dice(warped_affine, ref))
+    scores = [float("nan") if ref is None else dice(w, ref) for w in (warped, warped_affine, warped_identity)]
+    return AtlasResult(vol, *scores)

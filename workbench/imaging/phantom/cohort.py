@@ -19,6 +19,7 @@ import contextlib
 import gzip
 import json
 import logging
+import multiprocessing
 import os
 import shutil
 import tempfile
@@ -109,7 +110,8 @@ def save_surface(vertices: np.ndarray, faces: np.ndarray, path: Path) -> None:
     import trimesh
 
     mesh = trimesh.Trimesh(vertices, faces, process=False)
-    path.write_bytes(mesh.export(file_type="ply"))
+    payload = mesh.export(file_type="ply")
+    path.write_bytes(payload if isinstance(payload, bytes) else str(payload).encode())
 
 
 def _write_json(obj: Any, path: Path) -> None:
@@ -176,8 +178,9 @@ def write_cohort(out_dir: StrPath, n_subjects: int = 18, seed: int = 0, workers:
     out = Path(out_dir).expanduser().absolute()
     _check_out_dir(out)
     n_workers = min(int(workers or os.cpu_count() or 1), int(n_subjects))
-    options = {"spacing": float(spacing), "fov_mm": tuple(float(v) for v in fov_mm),
-               "recon_iterations": int(recon_iterations)}
+    fov = [float(v) for v in fov_mm]
+    options: dict[str, Any] = {"spacing": float(spacing), "fov_mm": tuple(fov),
+                               "recon_iterations": int(recon_iterations)}
     ids = subject_ids(int(n_subjects))
     try:
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
@@ -188,10 +191,11 @@ def write_cohort(out_dir: StrPath, n_subjects: int = 18, seed: int = 0, workers:
         if n_workers == 1:
             entries = [_make_subject(j) for j in jobs]
         else:
-            with ProcessPoolExecutor(max_workers=n_workers) as pool:
+            # "spawn": safe even when the caller runs threads (a server), unlike "fork"
+            with ProcessPoolExecutor(max_workers=n_workers, mp_context=multiprocessing.get_context("spawn")) as pool:
                 entries = list(pool.map(_make_subject, jobs))
         cohort = {"format": COHORT_FORMAT, "version": COHORT_VERSION, "seed": int(seed),
-                  "generator": {"spacing_mm": options["spacing"], "fov_mm": list(options["fov_mm"]),
+                  "generator": {"spacing_mm": options["spacing"], "fov_mm": fov,
                                 "recon_iterations": options["recon_iterations"]},
                   "subjects": entries}
         _write_json(cohort, tmp / "cohort.json")
@@ -223,7 +227,7 @@ def _replace_dir(new: Path, out: Path) -> None:
 
 def load_cohort(cohort_dir: StrPath) -> list[CohortEntry]:
     """Reads ``cohort_dir/cohort.json``; returns the subjects with resolved paths (checked to exist)."""
-    folder = Path(cohort_dir)
+    folder = Path(cohort_dir).expanduser().absolute()
     index = folder / "cohort.json"
     if not index.is_file():
         raise InputError("no cohort.json in this folder (make one with `workbench phantom cohort`)", folder)
@@ -273,7 +277,7 @@ def read_nifti(path: Path) -> Volume:
     import nibabel as nib
 
     try:
-        img = nib.load(str(path))
+        img: Any = nib.load(str(path))
         data = np.asarray(img.dataobj)
     except Exception as exc:
         raise FormatError(f"cannot read NIfTI ({exc})", path) from None

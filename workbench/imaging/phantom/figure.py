@@ -54,7 +54,7 @@ def save_subject_figure(image: Volume, vertices: np.ndarray, faces: np.ndarray, 
         ax.imshow(sl.image, cmap="gray", vmin=level - width / 2, vmax=level + width / 2, interpolation="nearest")
         seg = contour_segments(vertices, faces, sl)
         if len(seg):
-            ax.add_collection(LineCollection(seg[:, :, ::-1], colors="red", linewidths=1.0))
+            ax.add_collection(LineCollection(list(seg[:, :, ::-1]), colors="red", linewidths=1.0))
         ax.set_title(f"{name} ({'xyz'[_axis_index(name)]} = {sl.position:.1f} mm)", fontsize=10)
         ax.set_xticks([])
         ax.set_yticks([])

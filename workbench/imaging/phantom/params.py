@@ -216,7 +216,7 @@ def sample_acquisition(rng: np.random.Generator) -> Acquisition:
     return Acquisition(
         intensity=dict(sorted(intensity.items())),
         gain=float(rng.uniform(400.0, 1200.0)),
-        bias_strength=float(rng.uniform(0.08, 0.3)),
+        bias_strength=float(rng.uniform(0.05, 0.2)),
         bias_coefficients=_tuple(coeff / np.linalg.norm(coeff)),
         noise_sigma=float(rng.uniform(0.015, 0.04)),
         texture_amplitude=float(rng.uniform(0.03, 0.07)),

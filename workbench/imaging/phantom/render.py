@@ -160,10 +160,15 @@ def paint(tissues: list[Tissue], intensity: dict[str, float], grid: Grid, pose: 
             continue
         d = banded_sdf(t.sdf, pose, axes[0][box[0]], axes[1][box[1]], axes[2][box[2]])
         o = occupancy(d, h).astype(np.float32)
-        value = np.float32(intensity[t.intensity_key])
-        if t.modulation is not None:
-            x, y, z = pose.to_anat(axes, box)
-            value = value * t.modulation(x, y, z, d).astype(np.float32)
+        value: np.ndarray | np.float32 = np.float32(intensity[t.intensity_key])
+        if t.modulation is not None:  # evaluated where the tissue is present only
+            idx = np.nonzero(o > 0)
+            w = [axes[a][box[a]][idx[a]] - pose.translation[a] for a in range(3)]
+            r = pose.rotation
+            x, y, z = ((r[0, c] * w[0] + r[1, c] * w[1] + r[2, c] * w[2]).astype(np.float32) for c in range(3))
+            mod = np.ones(d.shape, dtype=np.float32)
+            mod[idx] = t.modulation(x, y, z, d[idx])
+            value = value * mod
         sub = obj[box]
         sub += o * (value - sub)
         tmap[box][o >= 0.5] = t.code
@@ -175,17 +180,20 @@ def paint(tissues: list[Tissue], intensity: dict[str, float], grid: Grid, pose: 
 
 
 def texture_field(shape: tuple[int, int, int], spacing: float, seed: int, correlation_mm: float = 4.0) -> np.ndarray:
-    """Smooth random field (I, J, K) float32 with zero mean and unit standard deviation."""
+    """Smooth random field (I, J, K) float32 with zero mean and unit standard deviation.
+
+    Smoothed white noise on a grid ``correlation_mm`` apart, interpolated linearly to the voxels.
+    """
     rng = np.random.default_rng(seed)
-    step = max(1, int(round(correlation_mm / spacing)))
-    coarse_shape = tuple(int(np.ceil(s / step)) + 2 for s in shape)
-    coarse = ndimage.gaussian_filter(rng.standard_normal(coarse_shape, dtype=np.float32), 0.8, mode="wrap")
-    zoom = [(s + 2 * step) / c for s, c in zip(shape, coarse_shape)]
-    fine = ndimage.zoom(coarse, zoom, order=1, prefilter=False, grid_mode=False)
-    fine = fine[step:step + shape[0], step:step + shape[1], step:step + shape[2]]
-    fine -= fine.mean()
-    fine /= max(float(fine.std()), 1e-6)
-    return fine.astype(np.float32)
+    step = max(1.0, correlation_mm / spacing)
+    coarse_shape = tuple(int(np.ceil(s / step)) + 3 for s in shape)
+    field = ndimage.gaussian_filter(rng.standard_normal(coarse_shape, dtype=np.float32), 0.8, mode="wrap")
+    for axis in range(3):
+        centres = (np.arange(coarse_shape[axis]) - 1.0) * step  # coarse sample positions in voxel indices
+        field = upsample(field, axis, centres, shape[axis])
+    field -= field.mean()
+    field /= max(float(field.std()), 1e-6)
+    return field.astype(np.float32)
 
 
 def bias_field(grid: Grid, strength: float, coefficients: np.ndarray) -> np.ndarray:

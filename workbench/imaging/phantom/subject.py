@@ -100,6 +100,8 @@ def generate_subject(subject_id: str, group: str, seed: int, *, spacing: float =
               for axis in range(3)]
     del obj
     image = render.reconstruct(stacks, grid.shape, recon_iterations)
+    # quantised to 1/16 of a scanner unit (far below the noise): the files compress twice as well
+    image = (np.round(image * 16.0) / 16.0).astype(np.float32)
 
     labels = np.zeros(grid.shape, dtype=np.uint8)
     labels[painted.tongue_box] = painted.tongue_sdf < 0

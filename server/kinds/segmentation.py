@@ -1,0 +1,58 @@
+"""Run kind ``segmentation_protocol``: the evaluation protocol of :mod:`workbench.segmentation.protocol`
+run inside one worker, registration by registration (progress and cancel between them).
+
+Artifacts: ``runs.csv`` (one row per registration), ``summary.csv``, ``results.json`` and the protocol's
+PNG plots. A generated phantom cohort is written to the run's folder (``cohort/``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from server.kinds.params import SegmentationProtocolParams
+from server.names import inside
+from workbench.errors import InputError
+
+
+def protocol(params: SegmentationProtocolParams, ctx: Any) -> dict[str, Any]:
+    from workbench.segmentation import protocol as P
+
+    out: Path = ctx.out_dir
+    if params.cohort == "phantom":
+        from workbench.imaging.phantom import write_cohort
+
+        ctx.progress(0.0, f"generating {params.n_subjects} phantom subjects")
+        cohort = write_cohort(out / "cohort", n_subjects=params.n_subjects, seed=params.seed, workers=1)
+    else:
+        data_dir = getattr(ctx, "data_dir", None)
+        if data_dir is None:
+            raise InputError("a named cohort needs the server's data folder (not available in batch items)", "cohort")
+        cohort = inside(Path(data_dir), "cohorts", params.cohort)
+        if not (cohort / "cohort.json").is_file():
+            raise InputError(f"no cohort named {params.cohort!r} in the data folder's cohorts/", "cohort")
+    tasks = P.plan(cohort, quick=params.quick, cache_dir=str(out / "cache"), sweep=params.sweep, budget=params.budget)
+    if not tasks:
+        raise InputError("the cohort gives no source/target pairs (need two subjects in a group)", "cohort")
+    for t in tasks:
+        t.update(n_vertices=params.n_vertices, init_iterations=params.max_iterations,
+                 deform_iterations=params.max_iterations)
+    results = []
+    for i, task in enumerate(tasks):
+        ctx.progress(0.1 + 0.85 * i / len(tasks), f"registration {i + 1}/{len(tasks)}")
+        results.append(P._safe_run(task))
+    P.write_csv(results, out / "runs.csv", P.SCALARS)
+    summary = P.summarise(results)
+    if summary:
+        P.write_csv(summary, out / "summary.csv", list(summary[0].keys()))
+    (out / "results.json").write_text(json.dumps({"runs": results, "summary": summary}, indent=1), encoding="utf-8")
+    try:
+        P.plot_results(results, out)
+    except Exception:  # plots are a convenience; the tables are the result
+        pass
+    failed = [r for r in results if "error" in r]
+    if len(failed) == len(results):
+        raise InputError(f"all {len(results)} registrations failed; first: {failed[0]['error']}", "segmentation_protocol")
+    ctx.progress(1.0, "done")
+    return {"runs": len(results), "failed": len(failed), "summary": summary}

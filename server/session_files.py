@@ -1,0 +1,199 @@
+"""Session documents: schema validation (JSON only, never pickle), de-identification, atomic storage.
+
+A session document is a JSON object ``{"format": "workbench.<name>", "version": int, "commands":
+[{"name": str, "args": {...}, "iteration": int}, ...], "inputs": {...}, ...}`` as written by
+``workbench.sessions``. Documents are parsed from bytes with a size limit, validated against
+:class:`SessionDocument`, stripped of identifying DICOM fields and stored as ``sessions/<id>.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path, PurePosixPath
+from typing import Annotated, Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from server.deid import scrub
+from workbench.errors import InputError
+
+#: Deepest nesting accepted in a session document or command.
+MAX_DEPTH = 32
+
+
+class SessionCommand(BaseModel):
+    """One recorded command: its name, JSON arguments and the engine iteration it took effect at."""
+
+    model_config = ConfigDict(extra="allow", strict=True)
+
+    name: Annotated[str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_.]{0,63}$")]
+    seq: Annotated[int, Field(ge=0)] | None = None
+    args: dict[str, Any] = Field(default_factory=dict)
+    iteration: Annotated[int, Field(ge=0)] | None = None
+
+
+class SessionDocument(BaseModel):
+    """The schema every stored session document satisfies."""
+
+    model_config = ConfigDict(extra="allow", strict=True)
+
+    format: Annotated[str, Field(pattern=r"^workbench\.[a-z][a-z0-9_.]{0,63}$")]
+    version: Annotated[int, Field(ge=1, le=1000)]
+    commands: list[SessionCommand] = Field(default_factory=list, max_length=1_000_000)
+    inputs: dict[str, Any] = Field(default_factory=dict)
+
+
+def _depth(value: Any, limit: int) -> int:
+    stack = [(value, 1)]
+    deepest = 0
+    while stack:
+        v, d = stack.pop()
+        deepest = max(deepest, d)
+        if deepest > limit:
+            return deepest
+        if isinstance(v, dict):
+            stack += [(x, d + 1) for x in v.values()]
+        elif isinstance(v, list):
+            stack += [(x, d + 1) for x in v]
+    return deepest
+
+
+def parse_json(raw: bytes, what: str, max_bytes: int) -> Any:
+    """JSON from bytes with a size and depth limit; :class:`InputError` saying what is wrong."""
+    if len(raw) > max_bytes:
+        raise InputError(f"larger than the limit of {max_bytes} bytes", what)
+    if not raw.strip():
+        raise InputError("empty body; expected a JSON object", what)
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"not UTF-8 text (byte {exc.start})", what) from None
+    try:
+        value = json.loads(text, parse_constant=_reject_constant)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}", what) from None
+    except RecursionError:
+        raise InputError(f"nested deeper than {MAX_DEPTH} levels", what) from None
+    except ValueError as exc:
+        raise InputError(str(exc), what) from None
+    if _depth(value, MAX_DEPTH) > MAX_DEPTH:
+        raise InputError(f"nested deeper than {MAX_DEPTH} levels", what)
+    return value
+
+
+def _reject_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not allowed in JSON documents")
+
+
+def _errors(exc: ValidationError) -> str:
+    return "; ".join(
+        f"{'.'.join(str(p) for p in e['loc']) or 'document'}: {e['msg']}" for e in exc.errors()[:10]
+    )
+
+
+def _sessions_module() -> Any | None:
+    try:
+        import workbench.sessions as ws
+    except ImportError:
+        return None
+    return ws
+
+
+def _check_input_paths(doc: dict[str, Any], what: str) -> None:
+    inputs = doc.get("inputs")
+    if not isinstance(inputs, dict):
+        return
+    for role, rec in inputs.items():
+        path = rec.get("path") if isinstance(rec, dict) else None
+        if path is None:
+            continue
+        p = PurePosixPath(str(path))
+        if not isinstance(path, str) or p.is_absolute() or ".." in p.parts or "\\" in path or ":" in path:
+            raise InputError(f"input {role!r} has path {path!r}; only plain relative names are allowed", what)
+
+
+def validate_document(value: Any, what: str = "session") -> tuple[dict[str, Any], list[str]]:
+    """(clean document, removed identifying field paths) or :class:`InputError`.
+
+    Documents of format ``workbench.session`` are validated (and migrated) by
+    ``workbench.sessions.validate_session``; other ``workbench.*`` formats by :class:`SessionDocument`.
+    """
+    if not isinstance(value, dict):
+        raise InputError(f"expected a JSON object, got {type(value).__name__}", what)
+    clean, removed = scrub(value)
+    ws = _sessions_module()
+    if ws is not None and clean.get("format") == ws.FORMAT:
+        try:
+            session = ws.validate_session(clean, what)
+        except RecursionError:
+            raise InputError(f"nested deeper than {MAX_DEPTH} levels", what) from None
+        clean = session.model_dump(mode="json")
+    else:
+        try:
+            SessionDocument.model_validate(clean)
+        except ValidationError as exc:
+            raise InputError(f"does not match the session schema: {_errors(exc)}", what) from None
+    _check_input_paths(clean, what)
+    return clean, removed
+
+
+def validate_command(value: Any, fmt: str, what: str = "command") -> tuple[dict[str, Any], list[str]]:
+    """(clean command, removed identifying field paths) or :class:`InputError`.
+
+    For ``workbench.session`` documents the command must be a ``workbench.sessions.CommandRecord``
+    (``seq``, ``name``, ``args``, ``iteration``, ``result``).
+    """
+    if not isinstance(value, dict):
+        raise InputError(f"expected a JSON object, got {type(value).__name__}", what)
+    clean, removed = scrub(value)
+    ws = _sessions_module()
+    model: type[BaseModel] = SessionCommand
+    if ws is not None and fmt == ws.FORMAT:
+        model = ws.CommandRecord
+    try:
+        rec = model.model_validate(clean)
+    except ValidationError as exc:
+        raise InputError(f"does not match the command schema: {_errors(exc)}", what) from None
+    if model is not SessionCommand:
+        clean = rec.model_dump(mode="json")
+    return clean, removed
+
+
+class FinalRecord(BaseModel):
+    """The state a session ended in (lets a replay check it reproduced the same state)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    iteration: Annotated[int, Field(ge=0)]
+    state_sha256: Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")]
+
+
+def validate_final(value: Any, what: str = "final") -> tuple[dict[str, Any], list[str]]:
+    if not isinstance(value, dict):
+        raise InputError(f"expected a JSON object, got {type(value).__name__}", what)
+    clean, removed = scrub(value)
+    try:
+        FinalRecord.model_validate(clean)
+    except ValidationError as exc:
+        raise InputError(f"does not match the final-state schema: {_errors(exc)}", what) from None
+    return clean, removed
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Writes ``data`` to ``path`` through a temporary file in the same folder and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise

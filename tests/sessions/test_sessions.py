@@ -1,0 +1,172 @@
+"""Session files, autosave logs, versions and bit-for-bit replay."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from workbench.errors import FormatError
+from workbench.segmentation import EngineParams, SegmentationModel, SourceModel
+from workbench.segmentation.synthetic import blob_inputs, blob_pair
+from workbench.sessions import (
+    ReplayMismatch,
+    load_session,
+    read_autosave,
+    register_migration,
+    replay,
+    session_json_schema,
+)
+from workbench.sessions.versions import unregister_migration
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def pair():
+    return blob_pair(2)
+
+
+def _model(pair, seed=2):
+    src, tgt = pair
+    p = EngineParams(clusters=30, radius_mm=4.0, profile_length=16, search_range=3)
+    return SegmentationModel(SourceModel(src.image, src.vertices, src.faces, origin=blob_inputs(seed)),
+                             tgt.image, p)
+
+
+def _interact(m):
+    m.set_mode("init")
+    m.run(5)
+    m.set_mode("deform", clusters=25)
+    m.step(4)  # live iterations between commands (no command recorded)
+    sid = m.add_spring(tuple(m.vertices[10] * 1.05))
+    m.run(3)
+    m.set_params(alpha_i=0.7)
+    m.undo()
+    m.redo()
+    m.step(2)
+    m.remove_spring(sid)
+    m.converge(max_iterations=20)
+    m.step(3)
+
+
+def test_save_and_replay_bit_for_bit(tmp_path, pair):
+    m = _model(pair)
+    _interact(m)
+    path = tmp_path / "s.json"
+    m.save_session(path)
+    doc = json.loads(path.read_text())
+    assert doc["format"] == "workbench.session" and doc["version"] == 1
+    assert [c["iteration"] for c in doc["commands"]][:3] == [0, 0, 5]
+    r = replay(path)
+    assert r.iteration == m.iteration
+    assert np.array_equal(r.vertices, m.vertices)
+    assert r.state_sha256() == m.state_sha256()
+
+
+def test_autosave_log_flushes_each_command_and_recovers(tmp_path, pair):
+    m = _model(pair)
+    log_path = tmp_path / "auto.jsonl"
+    m.start_autosave(log_path)
+    m.set_mode("deform")
+    m.run(3)
+    lines = log_path.read_text().splitlines()
+    assert len(lines) == 3 and json.loads(lines[0])["type"] == "header"  # written before any close
+    m.add_spring(tuple(m.vertices[0] * 1.02))
+    m.run(2)
+    m.stop_autosave()
+    r = replay(log_path)
+    assert np.array_equal(r.vertices, m.vertices)
+    # a crash mid-write leaves an incomplete last line: it is dropped, the rest replays
+    text = log_path.read_text().splitlines(keepends=True)
+    cut = tmp_path / "cut.jsonl"
+    cut.write_text("".join(text[:-2]) + text[-2][: len(text[-2]) // 2])
+    s = read_autosave(cut)
+    assert [c.name for c in s.commands] == ["set_mode", "run", "add_spring"]
+    assert s.final is None
+
+
+def test_mismatched_checksum_is_refused(tmp_path, pair):
+    m = _model(pair)
+    m.run(2)
+    path = tmp_path / "s.json"
+    m.save_session(path)
+    doc = json.loads(path.read_text())
+    doc["inputs"]["target"]["sha256"] = "0" * 64
+    path.write_text(json.dumps(doc))
+    with pytest.raises(FormatError, match="does not match"):
+        replay(path)
+    # a tampered final state is detected
+    doc = json.loads((tmp_path / "s.json").read_text()) if False else json.loads(json.dumps(doc))
+    m.save_session(path)
+    doc = json.loads(path.read_text())
+    doc["final"]["state_sha256"] = "f" * 64
+    path.write_text(json.dumps(doc))
+    with pytest.raises(ReplayMismatch):
+        replay(path)
+
+
+def test_other_versions_are_migrated_or_refused(tmp_path, pair):
+    m = _model(pair)
+    m.run(1)
+    path = tmp_path / "s.json"
+    m.save_session(path)
+    doc = json.loads(path.read_text())
+    newer = dict(doc, version=2)
+    (tmp_path / "new.json").write_text(json.dumps(newer))
+    with pytest.raises(FormatError, match="newer"):
+        load_session(tmp_path / "new.json")
+    old = {k: v for k, v in doc.items() if k != "commands"}
+    old["version"] = 0
+    old["log"] = doc["commands"]
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    with pytest.raises(FormatError, match="cannot be migrated"):
+        load_session(tmp_path / "old.json")
+
+    def upgrade(d):
+        d["commands"] = d.pop("log")
+        d["version"] = 1
+        return d
+
+    register_migration(0, upgrade)
+    try:
+        r = replay(tmp_path / "old.json")
+        assert np.array_equal(r.vertices, m.vertices)
+    finally:
+        unregister_migration(0)
+
+
+def test_invalid_documents_are_refused(tmp_path):
+    cases = {
+        "notjson.json": "{not json",
+        "array.json": "[]",
+        "format.json": json.dumps({"format": "other", "version": 1}),
+        "missing.json": json.dumps({"format": "workbench.session", "version": 1}),
+        "seq.json": json.dumps({"format": "workbench.session", "version": 1, "kind": "segmentation",
+                                "commands": [{"seq": 1, "name": "run", "args": {}, "iteration": 0}]}),
+        "pickle.json": "\x80\x04\x95",
+    }
+    for name, text in cases.items():
+        p = tmp_path / name
+        p.write_text(text)
+        with pytest.raises(FormatError):
+            load_session(p)
+    schema = session_json_schema()
+    assert set(schema["required"]) >= {"kind"}
+
+
+EXAMPLES = sorted((ROOT / "sessions").glob("*.json"))
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=[p.name for p in EXAMPLES])
+def test_example_sessions_replay_bit_for_bit(path):
+    s = load_session(path)
+    model = replay(path)  # verifies the recorded final state's sha256
+    assert model.iteration == s.final.iteration
+    assert len(s.commands) >= 3
+
+
+def test_example_sessions_exist():
+    assert len(EXAMPLES) >= 2

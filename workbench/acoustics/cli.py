@@ -1,0 +1,229 @@
+"""``workbench acoustics ...``: resonances, synthesis, Helmholtz, area functions from airways.
+
+AREA arguments are CSV files (see :mod:`workbench.acoustics.area`) or built-ins: ``vowel:a``,
+``vowel:i``, ``vowel:u``, ``tube`` or ``tube:LENGTH_CM:AREA_CM2`` (default 17.5 cm, 3 cm^2), or
+``airway:PATH.obj`` / ``airway:default`` (the area function of an airway surface from 20 planes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from workbench.errors import InputError
+
+
+def _airway_area(spec: str) -> tuple[Any, Any]:
+    from workbench.acoustics.airway import (
+        area_function_from_airway,
+        centre_line,
+        default_airway,
+        load_airway,
+        smooth_polyline,
+    )
+
+    source = spec.split(":", 1)[1]
+    airway = default_airway() if source == "default" else load_airway(Path(source))
+    line = centre_line(airway)
+    af, _, _ = area_function_from_airway(airway, line=line)
+    return af, smooth_polyline(line)
+
+
+def resolve_area(spec: str, n_sections: int | None = None) -> Any:
+    """An :class:`~workbench.acoustics.area.AreaFunction` from a CSV path or a built-in name."""
+    from workbench.acoustics.area import load_area_csv, uniform_tube
+    from workbench.acoustics.vowels import vowel_area_function
+
+    if spec.startswith("airway:"):
+        af = _airway_area(spec)[0]
+    elif spec.startswith("vowel:"):
+        af = vowel_area_function(spec.split(":", 1)[1])
+    elif spec == "tube" or spec.startswith("tube:"):
+        parts = spec.split(":")[1:]
+        try:
+            length = float(parts[0]) if parts else 17.5
+            area = float(parts[1]) if len(parts) > 1 else 3.0
+        except ValueError as exc:
+            raise InputError(f"cannot read {spec!r}; use tube:LENGTH_CM:AREA_CM2", "AREA") from exc
+        af = uniform_tube(length * 1e-2, area * 1e-4, n_sections or 40)
+    else:
+        af = load_area_csv(Path(spec))
+    if n_sections:
+        af = af.resample(n_sections)
+    return af
+
+
+def _fmt(values: Any) -> str:
+    return "  ".join(f"{v:8.1f}" for v in values)
+
+
+def _cmd_resonances(args: argparse.Namespace) -> int:
+    from workbench.acoustics.chain import lossless_resonances, lossy_resonances
+    from workbench.acoustics.webster import webster_resonances
+
+    af = resolve_area(args.area, args.sections)
+    lossless = lossless_resonances(af, args.n, c=args.c)
+    webster = webster_resonances(af, args.n, c=args.c).frequencies
+    lossy = lossy_resonances(af, args.n, c=args.c, radiation=args.radiation)
+    if args.json:
+        print(json.dumps({"length_m": af.length, "lossless": lossless.tolist(), "webster": webster.tolist(),
+                          "with_losses": lossy.tolist()}))
+        return 0
+    names = "  ".join(f"{'F' + str(i + 1):>8}" for i in range(args.n))
+    print(f"area function: {args.area} ({af.n_sections} sections, {af.length * 100:.2f} cm), c = {args.c} m/s")
+    print(f"{'(Hz)':<44}{names}")
+    print(f"{'lossless, chain matrix (closed-open)':<44}{_fmt(lossless)}")
+    print(f"{'lossless, Webster FE (curvature corrected)':<44}{_fmt(webster)}")
+    print(f"{'with losses (walls, ' + args.radiation + ' radiation)':<44}{_fmt(lossy)}")
+    return 0
+
+
+def _cmd_synth(args: argparse.Namespace) -> int:
+    from workbench.acoustics.formants import measure_formants
+    from workbench.acoustics.glottis import TwoMassGlottis
+    from workbench.acoustics.timedomain import simulate, write_wav
+
+    af = resolve_area(args.area, args.sections)
+    glottis = TwoMassGlottis(q=args.q, ps=args.ps)
+    simulate(af, 0.01, fs=args.fs, glottis=glottis)  # load the compiled kernel before timing
+    t0 = time.perf_counter()
+    res = simulate(af, args.duration, fs=args.fs, glottis=glottis, c=args.c, loss_scale=args.loss_scale,
+                   radiation=args.radiation)
+    elapsed = time.perf_counter() - t0
+    formants = measure_formants(res.audio, res.fs, n_formants=4, max_formant=args.max_formant,
+                                start=0.5 * args.duration)
+    if args.out:
+        write_wav(args.out, res.audio, res.fs)
+    if args.json:
+        print(json.dumps({"formants": formants.tolist(), "f0": res.f0, "fs": res.fs, "seconds": elapsed,
+                          "out": args.out}))
+        return 0
+    print(f"synthesized {args.duration:.2f} s at {res.fs} Hz ({res.substeps} solver steps per sample) "
+          f"in {elapsed:.3f} s ({args.duration / elapsed:.0f}x real time); f0 = {res.f0:.0f} Hz")
+    if args.out:
+        print(f"wrote {args.out}")
+    print(f"{'formants of the audio (Burg, Hz)':<36}" + "  ".join(f"F{i + 1} {f:7.1f}" for i, f in enumerate(formants)))
+    return 0
+
+
+def _cmd_helmholtz(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from workbench.acoustics.airway import default_centre_line, polyline_curvature
+    from workbench.acoustics.area import AreaFunction
+    from workbench.acoustics.helmholtz import helmholtz_resonances
+    from workbench.acoustics.tubemesh import tube_from_area_function
+    from workbench.acoustics.webster import scaled_resonances, webster_resonances
+
+    if args.area.startswith("airway:"):  # sweep along the airway's own centre line
+        af, centre = _airway_area(args.area)
+        if args.sections:
+            af = af.resample(args.sections)
+    else:
+        af = resolve_area(args.area, args.sections)
+        centre = default_centre_line(200) if args.bent else None
+    if centre is not None and af.curvature is None:  # Webster sees the (length-scaled) line's curvature
+        seg = np.linalg.norm(np.diff(centre, axis=0), axis=1)
+        scale = af.length / seg.sum()
+        arc = np.concatenate([[0.0], np.cumsum(seg)]) * scale
+        kappa = polyline_curvature(centre) / scale
+        af = AreaFunction(af.lengths, af.areas, af.times, np.interp(af.centres, arc, kappa), af.name)
+    mesh = tube_from_area_function(af, centre, layers_per_m=args.layers_per_cm * 100, n_rings=args.rings)
+    t0 = time.perf_counter()
+    res = helmholtz_resonances(mesh, args.n, c=args.c, glottis=args.glottis)
+    elapsed = time.perf_counter() - t0
+    web = webster_resonances(af, args.n, c=args.c).frequencies
+    out: dict[str, Any] = {"tets": res.n_tets, "seconds": elapsed, "helmholtz": res.frequencies.tolist(),
+                           "webster": web.tolist()}
+    if args.glottis == "closed" and args.n >= 3:
+        factor, sr = scaled_resonances(af, res.frequencies, n=args.n, c=args.c)
+        out.update(sr_factor=factor, sr=sr.tolist())
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    shape = "airway" if args.area.startswith("airway:") else ("bent" if args.bent else "straight")
+    print(f"{res.n_tets} tetrahedra, {res.n_dofs} unknowns, solved in {elapsed:.2f} s "
+          f"({shape} centre line, glottis {args.glottis})")
+    print(f"{'Helmholtz 3D (Hz)':<30}{_fmt(res.frequencies)}")
+    print(f"{'Webster 1D (Hz)':<30}{_fmt(web)}")
+    if "sr" in out:
+        print(f"{'SR (length x ' + format(out['sr_factor'], '.3f') + ')':<30}{_fmt(out['sr'])}")
+    return 0
+
+
+def _cmd_area(args: argparse.Namespace) -> int:
+    from workbench.acoustics.airway import area_function_from_airway, default_airway, load_airway
+    from workbench.acoustics.area import save_area_csv
+
+    airway = default_airway() if args.airway == "default" else load_airway(args.airway, frame=args.frame)
+    af, _, _ = area_function_from_airway(airway, n_planes=args.planes)
+    save_area_csv(af, args.out)
+    print(f"centre line {af.length * 100:.2f} cm, {args.planes} planes; areas (cm^2): "
+          + " ".join(f"{a * 1e4:.2f}" for a in af.areas))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _cmd_vowel(args: argparse.Namespace) -> int:
+    from workbench.acoustics.area import save_area_csv
+    from workbench.acoustics.vowels import vowel_area_function
+
+    save_area_csv(vowel_area_function(args.vowel, args.sections or 44), args.out)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser("acoustics", help="vocal-tract acoustics: resonances, synthesis, Helmholtz, area functions")
+    sub = p.add_subparsers(dest="acoustics_command", metavar="ACTION")
+    sub.required = True
+
+    def common(q: argparse.ArgumentParser) -> None:
+        q.add_argument("area", metavar="AREA",
+                       help="area-function CSV, or vowel:a|i|u, tube[:LENGTH_CM:AREA_CM2], airway:OBJ|default")
+        q.add_argument("--sections", type=int, default=None, help="resample to this many equal sections")
+        q.add_argument("--c", type=float, default=350.0, help="speed of sound, m/s (default 350)")
+        q.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+    q = sub.add_parser("resonances", help="1D frequency-domain resonances F1-F4, lossless and with losses")
+    common(q)
+    q.add_argument("--n", type=int, default=4)
+    q.add_argument("--radiation", choices=("ideal", "inertance", "piston"), default="piston")
+    q.set_defaults(func=_cmd_resonances)
+
+    q = sub.add_parser("synth", help="time-domain synthesis with a two-mass glottis; prints the audio's formants")
+    common(q)
+    q.add_argument("--out", default=None, help="WAV file to write")
+    q.add_argument("--duration", type=float, default=0.5, help="seconds (default 0.5)")
+    q.add_argument("--fs", type=int, default=44100)
+    q.add_argument("--q", type=float, default=0.6, help="glottal tension factor (f0 about 185 q Hz)")
+    q.add_argument("--ps", type=float, default=800.0, help="lung pressure, Pa")
+    q.add_argument("--loss-scale", type=float, default=1.0, help="factor on d0 and D0")
+    q.add_argument("--radiation", choices=("ideal", "piston"), default="piston")
+    q.add_argument("--max-formant", type=float, default=5000.0, help="formant ceiling, Hz (5000 male, 5500 female)")
+    q.set_defaults(func=_cmd_synth)
+
+    q = sub.add_parser("helmholtz", help="3D Helmholtz resonances (P1 FEM on a swept tube mesh) with Webster and SR")
+    common(q)
+    q.add_argument("--n", type=int, default=4)
+    q.add_argument("--layers-per-cm", type=float, default=4.0, help="mesh layers per cm of centre line")
+    q.add_argument("--rings", type=int, default=4, help="rings of the cross-section grid")
+    q.add_argument("--bent", action="store_true", help="sweep along the built-in bent centre line")
+    q.add_argument("--glottis", choices=("closed", "absorbing"), default="closed")
+    q.set_defaults(func=_cmd_helmholtz)
+
+    q = sub.add_parser("area", help="area function of an airway surface (OBJ, metres) or the built-in one")
+    q.add_argument("airway", help="airway OBJ file, or 'default'")
+    q.add_argument("--out", required=True, help="CSV to write")
+    q.add_argument("--planes", type=int, default=20)
+    q.add_argument("--frame", choices=("artisynth", "ras"), default="artisynth")
+    q.set_defaults(func=_cmd_area)
+
+    q = sub.add_parser("vowel", help="write the built-in /a/, /i/ or /u/ area function as CSV")
+    q.add_argument("vowel", choices=("a", "i", "u"))
+    q.add_argument("--out", required=True)
+    q.add_argument("--sections", type=int, default=None)
+    q.set_defaults(func=_cmd_vowel)

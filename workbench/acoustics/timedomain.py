@@ -1,0 +1,453 @@
+"""Time-domain 1D vocal-tract acoustics (van den Doel & Ascher 2008) coupled to a two-mass glottis.
+
+Scaled variables: ``u = A v / c`` (volume velocity / c, m^2) and ``p = rho' / rho0`` (acoustic pressure
+/ (rho c^2)). On [0, L] from the glottis to the lips:
+
+    d(u / A)/dt + c dp/dx = -d(A) u + D(A) d2u/dx2,     d(A p)/dt + c du/dx = -dA/dt,
+
+with wall losses d(A) = d0 A^-1.5, D(A) = D0 A^-1.5 (d0 = 1.6 m/s, D0 = 0.002 m^3/s, times
+``loss_scale``), u(0, t) = U_glottis(t) / c and at the lips either p = 0 (``radiation="ideal"``) or the
+pressure of a piston in a baffle (parallel resistance and inertance, ``"piston"``).
+
+Discretisation: the sections of the area function are the cells (non-uniform lengths allowed);
+pressures live at cell centres, volume velocities at the cell interfaces (staggered grid). A time step
+updates u from the pressure gradient with the loss terms implicit (one tridiagonal solve, so D may be
+large), then p from the divergence of the new u (symplectic Euler = leapfrog). The wave part is explicit:
+the step is the audio period divided by an integer ``substeps`` chosen from the largest eigenfrequency of
+the semi-discrete operator so that dt w_max <= 1.95. Areas vary linearly between the frames of a
+time-varying area function (re-sampled every ``AREA_EVERY`` = 8 audio samples, far above articulatory
+rates); section lengths are fixed. The radiated sound is d(U_lips)/dt.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numba
+import numpy as np
+from scipy.io import wavfile
+
+from workbench.acoustics.area import MIN_AREA, AreaFunction
+from workbench.acoustics.chain import C_SOUND, D0, DD0, RHO_AIR
+from workbench.acoustics.glottis import TwoMassGlottis
+from workbench.errors import ConvergenceError, InputError
+
+log = logging.getLogger(__name__)
+
+FS_DEFAULT = 44100
+#: a time-varying area function is re-interpolated every this many audio samples (5.5 kHz at 44.1 kHz)
+AREA_EVERY = 8
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation, gl, ps_env,
+            impulse, audio, flow, x1_out):  # pragma: no cover - compiled
+    n = h.size
+    n_frames = frames.shape[0]
+    p = np.zeros(n)
+    u = np.zeros(n + 1)  # interfaces 0..n
+    a_now = frames[0].copy()
+    a_next = frames[0].copy()
+    ai = np.zeros(n + 1)
+    ai_prev = np.zeros(n + 1)
+    delta = np.zeros(n + 1)
+    for i in range(1, n):
+        delta[i] = 0.5 * (h[i - 1] + h[i])
+    delta[n] = 0.5 * h[n - 1]
+    dtc_h = dt * c / h
+    inv_a = 1.0 / frames[0]
+    # tridiagonal workspace for u_1..u_n (index i -> row i-1)
+    lo = np.zeros(n)
+    di = np.zeros(n)
+    up = np.zeros(n)
+    cp = np.zeros(n)
+    dp = np.zeros(n)
+    inv = np.zeros(n)
+    gcoef = np.zeros(n)
+    ratio_a = np.ones(n)
+    g = 0.0
+    ls = 1.0
+    m1, m2, k1, k2, kc = gl[0], gl[1], gl[2], gl[3], gl[4]
+    r1o, r2o, r1c, r2c = gl[5], gl[6], gl[7], gl[8]
+    eta_k, eta_h, hc1, hc2, lg, dg1, dg2 = gl[9], gl[10], gl[11], gl[12], gl[13], gl[14], gl[15]
+    ag01, ag02, mu = gl[16], gl[17], gl[18]
+    rc2 = rho * c * c
+    two_lg = 2.0 * lg
+    half_rho = 0.5 * rho
+    visc1 = 12.0 * mu * lg * lg * dg1
+    visc2 = 12.0 * mu * lg * lg * dg2
+    rest1 = ag01 / two_lg
+    rest2 = ag02 / two_lg
+    inv_m1 = 1.0 / m1
+    inv_m2 = 1.0 / m2
+    inv_c = 1.0 / c
+    inv_s = 1.0 / frames[0, 0]
+    kap_geo = dt * c / (h[0] * frames[0, 0])
+    kap = rc2 * kap_geo * inv_c
+    x1 = 0.0
+    x2 = 0.0
+    v1 = 0.0
+    v2 = 0.0
+    w_ind = 0.0  # inductive branch flow of the radiation load (scaled)
+    frame = 0
+    t = 0.0
+    step = 0
+    acc_prev = 0.0
+    for i in range(n + 1):
+        ai_prev[i] = 0.0
+    # interface areas at t = 0
+    ai_prev[0] = a_now[0]
+    for i in range(1, n):
+        ai_prev[i] = (a_now[i - 1] * h[i - 1] + a_now[i] * h[i]) / (h[i - 1] + h[i])
+    ai_prev[n] = a_now[n - 1]
+    for k in range(n_audio):
+        acc = 0.0
+        for s in range(sub):
+            t_next = t + dt
+            # --- areas: updated every AREA_EVERY audio samples (at the first solver step)
+            moving = n_frames > 1 and s == 0 and k % AREA_EVERY == 0
+            if moving:
+                while frame < n_frames - 2 and t_next > frame_times[frame + 1]:
+                    frame += 1
+                ta = frame_times[frame]
+                tb = frame_times[frame + 1]
+                wgt = (t_next - ta) / (tb - ta)
+                if wgt < 0.0:
+                    wgt = 0.0
+                elif wgt > 1.0:
+                    wgt = 1.0
+                for j in range(n):
+                    a_next[j] = (1.0 - wgt) * frames[frame, j] + wgt * frames[frame + 1, j]
+            if moving or step == 0:
+                ai[0] = a_next[0]
+                for i in range(1, n):
+                    ai[i] = (a_next[i - 1] * h[i - 1] + a_next[i] * h[i]) / (h[i - 1] + h[i])
+                ai[n] = a_next[n - 1]
+            # --- glottis: flow from the current state and the tract input pressure
+            if impulse:
+                ug = 0.0
+                if step == 0:
+                    ug = 1.0 / dt
+            else:
+                ps = ps_env[k]
+                pin = rc2 * p[0]
+                a1 = ag01 + two_lg * x1
+                a2 = ag02 + two_lg * x2
+                if a1 > 1e-12 and a2 > 1e-12:
+                    i1 = 1.0 / a1
+                    i2 = 1.0 / a2
+                    i1s = i1 * i1
+                    i2s = i2 * i2
+                    ratio = a2 * inv_s
+                    if ratio > 1.0:
+                        ratio = 1.0
+                    qa = half_rho * (0.37 * i1s + (1.0 - 2.0 * ratio * (1.0 - ratio)) * i2s)
+                    v1c = visc1 * i1s * i1
+                    v2c = visc2 * i2s * i2
+                    # semi-implicit coupling: the first cell's pressure responds to the new flow
+                    # p0' = p0 - dt c (u1 - U / c) / (h0 A0)  ->  pin' = pin_star + kap U
+                    pin_star = rc2 * (p[0] - kap_geo * u[1])
+                    qb = v1c + v2c + kap
+                    dpg = ps - pin_star
+                    sgn = 1.0
+                    if dpg < 0.0:
+                        sgn = -1.0
+                        dpg = -dpg
+                    ug = sgn * (2.0 * dpg) / (qb + math.sqrt(qb * qb + 4.0 * qa * dpg))
+                    pin = pin_star + kap * ug
+                    bern = half_rho * ug * ug
+                    p11 = ps - 1.37 * bern * i1s
+                    p12 = p11 - v1c * ug
+                    p21 = p12 - bern * (i2s - i1s)
+                    p22 = p21 - v2c * ug
+                    pm1 = 0.5 * (p11 + p12)
+                    pm2 = 0.5 * (p21 + p22)
+                elif a1 <= 1e-12:
+                    ug = 0.0
+                    pm1 = ps
+                    pm2 = pin
+                else:
+                    ug = 0.0
+                    pm1 = ps
+                    pm2 = ps
+                # spring forces with contact
+                f1 = pm1 * lg * dg1
+                f2 = pm2 * lg * dg2
+                s1 = k1 * x1 * (1.0 + eta_k * x1 * x1)
+                s2 = k2 * x2 * (1.0 + eta_k * x2 * x2)
+                r1 = r1o
+                r2 = r2o
+                pen1 = x1 + rest1
+                pen2 = x2 + rest2
+                if pen1 < 0.0:
+                    s1 += hc1 * pen1 * (1.0 + eta_h * pen1 * pen1)
+                    r1 = r1c
+                if pen2 < 0.0:
+                    s2 += hc2 * pen2 * (1.0 + eta_h * pen2 * pen2)
+                    r2 = r2c
+                acc1 = (f1 - r1 * v1 - s1 - kc * (x1 - x2)) * inv_m1
+                acc2 = (f2 - r2 * v2 - s2 - kc * (x2 - x1)) * inv_m2
+                v1 += dt * acc1
+                v2 += dt * acc2
+                x1 += dt * v1
+                x2 += dt * v2
+                ug = ug * inv_c
+            u[0] = ug
+            # --- momentum: implicit losses, tridiagonal in u_1..u_n
+            if moving or step == 0:
+                for i in range(1, n + 1):
+                    a = ai[i]
+                    ra = 1.0 / math.sqrt(a)  # A^-1.5 * A
+                    dd = dd0 * ra * dt / delta[i]
+                    diag = 1.0 + dt * d0 * ra
+                    cl = dd / h[i - 1]
+                    lo[i - 1] = -cl
+                    if i < n:
+                        cr = dd / h[i]
+                        up[i - 1] = -cr
+                        diag += cr + cl
+                        gcoef[i - 1] = dt * c * a / delta[i]
+                    else:
+                        up[i - 1] = 0.0
+                        diag += cl
+                        gcoef[n - 1] = dt * c * a / delta[n]
+                        if radiation == 1:
+                            al = a_next[n - 1]
+                            rs = 128.0 / (9.0 * math.pi * math.pi) / al
+                            ls = 8.0 * math.sqrt(al / math.pi) / (3.0 * math.pi) / (c * al)
+                            g = rs / (1.0 + rs * dt / ls)
+                            diag += gcoef[n - 1] * g
+                    di[i - 1] = diag
+                    ratio_a[i - 1] = a / ai_prev[i]
+                # Thomas factorisation
+                cp[0] = up[0] / di[0]
+                inv[0] = 1.0 / di[0]
+                for r in range(1, n):
+                    mden = di[r] - lo[r] * cp[r - 1]
+                    inv[r] = 1.0 / mden
+                    cp[r] = up[r] * inv[r]
+            # right-hand sides fused with the forward sweep (stored factorisation); u_0 is known
+            rr = u[1] * ratio_a[0] - gcoef[0] * (p[1] - p[0]) if n > 1 else 0.0
+            if n > 1:
+                dp[0] = (rr - lo[0] * u[0]) * inv[0]
+                for r in range(1, n - 1):
+                    rr = u[r + 1] * ratio_a[r] - gcoef[r] * (p[r + 1] - p[r])
+                    dp[r] = (rr - lo[r] * dp[r - 1]) * inv[r]
+            rr = u[n] * ratio_a[n - 1] + gcoef[n - 1] * p[n - 1]
+            if radiation == 1:
+                rr += gcoef[n - 1] * g * w_ind
+            if n > 1:
+                dp[n - 1] = (rr - lo[n - 1] * dp[n - 2]) * inv[n - 1]
+            else:
+                dp[0] = (rr - lo[0] * u[0]) * inv[0]
+            u[n] = dp[n - 1]
+            if moving:
+                for r in range(n - 2, -1, -1):
+                    u[r + 1] = dp[r] - cp[r] * u[r + 2]
+                for j in range(n):
+                    p[j] = (a_now[j] * p[j] - dtc_h[j] * (u[j + 1] - u[j]) - (a_next[j] - a_now[j])) / a_next[j]
+                for j in range(n):
+                    a_now[j] = a_next[j]
+                    inv_a[j] = 1.0 / a_now[j]
+                inv_s = inv_a[0]
+                kap_geo = dt * c * inv_a[0] / h[0]
+                kap = rc2 * kap_geo * inv_c
+                for i in range(n + 1):
+                    ai_prev[i] = ai[i]
+                for i in range(n):
+                    ratio_a[i] = 1.0
+            else:
+                # back substitution fused with the continuity update of the cell above
+                for r in range(n - 2, -1, -1):
+                    u[r + 1] = dp[r] - cp[r] * u[r + 2]
+                    p[r + 1] -= dtc_h[r + 1] * (u[r + 2] - u[r + 1]) * inv_a[r + 1]
+                p[0] -= dtc_h[0] * (u[1] - u[0]) * inv_a[0]
+            if radiation == 1:
+                prad = g * (u[n] - w_ind)
+                w_ind += dt * prad / ls
+            acc += u[n]
+            t = t_next
+            step += 1
+        acc /= sub
+        audio[k] = acc - acc_prev
+        acc_prev = acc
+        flow[k] = u[0] * c
+        x1_out[k] = x1
+        if not math.isfinite(acc):
+            return False
+    return True
+
+
+@dataclass(frozen=True)
+class TimeDomainResult:
+    """Output of :func:`simulate`.
+
+    audio: (n,) float, radiated sound d(U_lips)/dt per audio sample (arbitrary scale unless
+        ``normalize=False``: then m^3/s^2).
+    fs: int, Hz.
+    glottal_flow: (n,) float, m^3/s.
+    lips_flow_scaled: unused for glottis runs; for impulse runs (n,) float, u_lips in m^2 per unit glottal
+        impulse (integral of u_0 dt = 1 m^2 s).
+    substeps: solver steps per audio sample.
+    f0: float, Hz, fundamental of the glottal flow (0 when undetermined).
+    """
+
+    audio: np.ndarray
+    fs: int
+    glottal_flow: np.ndarray
+    lips_flow_scaled: np.ndarray | None
+    substeps: int
+    f0: float
+
+
+def _omega_max(lengths: np.ndarray, areas: np.ndarray, c: float) -> float:
+    """Largest angular eigenfrequency (rad/s) of the lossless semi-discrete staggered operator."""
+    n = lengths.size
+    a = np.maximum(areas, MIN_AREA)
+    ai = np.empty(n + 1)
+    ai[0] = a[0]
+    ai[1:n] = (a[:-1] * lengths[:-1] + a[1:] * lengths[1:]) / (lengths[:-1] + lengths[1:])
+    ai[n] = a[-1]
+    delta = np.empty(n + 1)
+    delta[1:n] = 0.5 * (lengths[:-1] + lengths[1:])
+    delta[n] = 0.5 * lengths[-1]
+    # du_i/dt = -c Ai (q_i/A_i - q_{i-1}/A_{i-1}) / delta_i, i = 1..n (q_n / A_n = 0); dq_j/dt = -c (u_{j+1}-u_j)/h_j
+    gu = np.zeros((n, n))  # (u_1..u_n) from q_0..q_{n-1}
+    for i in range(1, n + 1):
+        if i < n:
+            gu[i - 1, i] = -c * ai[i] / (delta[i] * a[i])
+        gu[i - 1, i - 1] += c * ai[i] / (delta[i] * a[i - 1])
+    gq = np.zeros((n, n))  # q_j from u_1..u_n (u_0 = 0)
+    for j in range(n):
+        gq[j, j] = -c / lengths[j]
+        if j >= 1:
+            gq[j, j - 1] = c / lengths[j]
+    lam = np.linalg.eigvals(gu @ gq)
+    return float(np.sqrt(np.max(np.abs(lam))))
+
+
+def choose_substeps(area_function: AreaFunction, fs: float, c: float = C_SOUND) -> int:
+    """Solver steps per audio sample so that dt * w_max <= 1.95 over all frames."""
+    frames = np.atleast_2d(area_function.areas)
+    w = max(_omega_max(area_function.lengths, f, c) for f in frames)
+    return max(1, int(math.ceil(w / (1.95 * fs))))
+
+
+def _estimate_f0(flow: np.ndarray, fs: int) -> float:
+    x = flow[flow.size // 2:] - flow[flow.size // 2:].mean()
+    if x.size < 64 or not np.any(x):
+        return 0.0
+    spec = np.fft.rfft(x, 2 * x.size)
+    ac = np.fft.irfft(np.abs(spec) ** 2)[: x.size]
+    lo, hi = int(fs / 500), int(fs / 50)
+    if hi >= ac.size:
+        return 0.0
+    lag = lo + int(np.argmax(ac[lo:hi]))
+    return float(fs / lag)
+
+
+def simulate(area_function: AreaFunction, duration: float = 0.5, *, fs: int = FS_DEFAULT,
+             glottis: TwoMassGlottis | None = None, c: float = C_SOUND, rho: float = RHO_AIR,
+             d0: float = D0, dd0: float = DD0, loss_scale: float = 1.0,
+             radiation: Literal["ideal", "piston"] = "piston", substeps: int | None = None,
+             impulse: bool = False, normalize: bool = True) -> TimeDomainResult:
+    """Runs the time-domain model for ``duration`` s at audio rate ``fs``.
+
+    ``impulse=True`` replaces the glottis by a closed end struck by a unit volume-velocity impulse
+    (for transfer functions); otherwise the two-mass glottis (``glottis``, default parameters) drives it.
+    Raises :class:`InputError` for bad parameters and :class:`ConvergenceError` if the run blows up.
+    """
+    if duration <= 0 or not np.isfinite(duration):
+        raise InputError("must be > 0", "duration")
+    if fs < 8000 or fs > 400000:
+        raise InputError("must be between 8000 and 400000 Hz", "fs")
+    if c <= 0 or rho <= 0 or d0 < 0 or dd0 < 0 or loss_scale < 0:
+        raise InputError("c, rho must be > 0 and d0, D0, loss_scale >= 0", "physical constants")
+    if radiation not in ("ideal", "piston"):
+        raise InputError(f"unknown radiation {radiation!r}; use ideal or piston", "radiation")
+    glottis = glottis or TwoMassGlottis()
+    sub = substeps or choose_substeps(area_function, fs, c)
+    if sub < 1:
+        raise InputError("must be >= 1", "substeps")
+    dt = 1.0 / (fs * sub)
+    n_audio = int(round(duration * fs))
+    frames = np.ascontiguousarray(np.maximum(np.atleast_2d(area_function.areas), MIN_AREA))
+    times = area_function.times if area_function.times is not None else np.array([0.0, 1.0])
+    if frames.shape[0] == 1:
+        times = np.array([0.0, 1.0])
+    t_audio = np.arange(n_audio) / fs
+    ps_env = glottis.ps * np.clip(t_audio / glottis.onset, 0.0, 1.0) if glottis.onset > 0 else np.full(n_audio, glottis.ps)
+    gl = np.concatenate([glottis.packed(), [glottis.ag01, glottis.ag02, glottis.mu]])
+    audio = np.zeros(n_audio)
+    flow = np.zeros(n_audio)
+    x1 = np.zeros(n_audio)
+    ok = _kernel(n_audio, sub, dt, c, rho, np.ascontiguousarray(area_function.lengths), frames,
+                 np.ascontiguousarray(times, dtype=float), d0 * loss_scale, dd0 * loss_scale,
+                 1 if radiation == "piston" else 0, gl, ps_env, bool(impulse), audio, flow, x1)
+    if not ok or not np.all(np.isfinite(audio)):
+        raise ConvergenceError("time-domain synthesis became unstable (non-finite values); "
+                               "try more substeps or larger minimum areas")
+    lips = None
+    if impulse:
+        lips = np.cumsum(audio)  # u_lips per audio sample (boxcar mean)
+        out = audio * fs
+    else:
+        out = audio * fs * c  # d(U_lips)/dt, m^3/s^2
+    if normalize:
+        peak = np.max(np.abs(out[n_audio // 10:])) if n_audio > 10 else np.max(np.abs(out))
+        if peak > 0:
+            out = out / peak * 0.9
+            out = np.clip(out, -1.0, 1.0)
+    return TimeDomainResult(out, fs, flow, lips, sub, 0.0 if impulse else _estimate_f0(flow, fs))
+
+
+def impulse_transfer_function(area_function: AreaFunction, *, fs: int = FS_DEFAULT, duration: float = 0.5,
+                              **options) -> tuple[np.ndarray, np.ndarray]:
+    """Transfer function U_lips / U_glottis of the time-domain model from its impulse response.
+
+    Returns ``(freqs (F,) Hz, H (F,) complex)``; ``options`` as :func:`simulate` (losses, radiation).
+    """
+    res = simulate(area_function, duration, fs=fs, impulse=True, normalize=False, **options)
+    assert res.lips_flow_scaled is not None
+    spec = np.fft.rfft(res.lips_flow_scaled)
+    freqs = np.fft.rfftfreq(res.lips_flow_scaled.size, 1.0 / fs)
+    return freqs[1:], spec[1:] * (1.0 / fs)  # the impulse integrates to 1 (u_0 dt = 1)
+
+
+def synthesize(area_function: AreaFunction, duration: float = 0.5, *, fs: int = FS_DEFAULT,
+               n_formants: int = 4, max_formant: float = 5000.0, **options) -> tuple[np.ndarray, int, np.ndarray]:
+    """Synthesizes a vowel: ``(audio (n,) float in [-1, 1], fs Hz, formants (n_formants,) Hz)``.
+
+    The formants are measured on the audio by Burg LPC (:func:`workbench.acoustics.formants.measure_formants`)
+    over its second half. ``options`` as :func:`simulate` (glottis, c, losses, radiation...).
+    """
+    from workbench.acoustics.formants import measure_formants
+
+    res = simulate(area_function, duration, fs=fs, **options)
+    formants = measure_formants(res.audio, fs, n_formants=n_formants, max_formant=max_formant,
+                                start=0.5 * duration)
+    return res.audio, fs, formants
+
+
+def write_wav(path: str | Path, audio: np.ndarray, fs: int) -> None:
+    """Writes 16-bit PCM mono WAV atomically; ``audio`` (n,) float in [-1, 1]."""
+    path = Path(path)
+    x = np.asarray(audio, dtype=float).reshape(-1)
+    if x.size == 0 or not np.all(np.isfinite(x)):
+        raise InputError("audio must be non-empty and finite", "audio")
+    pcm = (np.clip(x, -1.0, 1.0) * 32767).astype(np.int16)
+    fd, tmp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent if str(path.parent) else ".")
+    os.close(fd)
+    try:
+        wavfile.write(tmp, int(fs), pcm)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

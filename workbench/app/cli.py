@@ -1,0 +1,88 @@
+"""``workbench serve``: the browser workbench (viser) and, beside it, the REST API of the backend."""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import logging
+import time
+from pathlib import Path
+
+DEFAULT_COHORT = Path("/tmp/cohort")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "serve", help="start the browser workbench and the REST API (127.0.0.1 by default)"
+    )
+    p.add_argument(
+        "--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1; others expose the app)"
+    )
+    p.add_argument("--port", type=int, default=8080, help="port of the browser app (viser)")
+    p.add_argument("--api-port", type=int, default=8000, help="port of the REST API")
+    p.add_argument("--no-api", action="store_true", help="start only the browser app")
+    p.add_argument(
+        "--cohort",
+        default=None,
+        help=f"generated cohort folder offered as examples (default {DEFAULT_COHORT} if present)",
+    )
+    p.add_argument("--data-dir", default=None, help="folder for the backend's data and the app's saved files")
+    p.set_defaults(func=_cmd_serve)
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def start_api(host: str, port: int, data_dir: Path) -> tuple[object | None, str]:
+    """Start the backend's REST API in the background; (handle or None, message for the user)."""
+    try:
+        from server.main import start_background
+    except ImportError as exc:
+        return None, f"REST API not started: the backend is not available ({exc})"
+    try:
+        handle = start_background(host=host, port=port, data_dir=data_dir)
+    except Exception as exc:  # the UI still starts without the API
+        return None, f"REST API not started: {type(exc).__name__}: {exc}"
+    return handle, f"REST API:    {handle.url}  (send the bearer token in the Authorization header)"
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from workbench.app.view import WorkbenchApp
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    data_dir = Path(args.data_dir) if args.data_dir else Path.home() / ".workbench"
+    data_dir.mkdir(parents=True, exist_ok=True)
+    cohort = (
+        Path(args.cohort)
+        if args.cohort
+        else (DEFAULT_COHORT if (DEFAULT_COHORT / "cohort.json").is_file() else None)
+    )
+    if not _is_loopback(args.host):
+        print(f"warning: binding {args.host} exposes the browser app to other machines on this network")
+    app = WorkbenchApp(host=args.host, port=args.port, cohort_dir=cohort, work_dir=data_dir / "app")
+    print(f"Browser app: http://{args.host}:{app.port}")
+    api = None
+    if not args.no_api:
+        api, message = start_api(args.host, args.api_port, data_dir / "server")
+        print(message)
+    if cohort is None:
+        print(
+            "no cohort found: generate one with `workbench phantom` or pass --cohort, or load a file in the app"
+        )
+    print("press Ctrl+C to stop")
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.stop()
+        if api is not None:
+            api.stop()  # type: ignore[attr-defined]
+    return 0

@@ -1,0 +1,183 @@
+"""``workbench bench fem``: static equilibrium and implicit dynamics of a 946-node, 740-hex tongue mesh.
+
+Uses the ArtiSynth generic tongue mesh read in place from ``../shared/data/artisynth`` when present
+(nodes in metres, ANSYS hex order = VTK order), otherwise a structured hex block of similar size.
+The jaw and hyoid attachment nodes are fixed, gravity is off; one fan-shaped genioglossus-like continuum
+bundle (fibres from the jaw attachment towards each element) is activated to 10 %.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from workbench.fem.actuators import BlemkerFibre
+from workbench.fem.materials import MooneyRivlin
+from workbench.fem.mesh import Mesh
+from workbench.fem.model import FEModel
+from workbench.fem.solvers import forward_simulate, static_solve
+from workbench.fem.structured import structured_hex_mesh
+
+GEOMETRY = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "artisynth" / "models" / "tongue3d" / "geometry"
+
+
+def tongue_mesh(geometry: Path = GEOMETRY) -> tuple[Mesh, np.ndarray, str]:
+    """(mesh in metres, fixed node indices, description)."""
+    if (geometry / "tongue.node").is_file() and (geometry / "tongue.elem").is_file():
+        nodes = np.loadtxt(geometry / "tongue.node")
+        elem = np.loadtxt(geometry / "tongue.elem", dtype=np.int64)
+        order = np.argsort(nodes[:, 0])
+        X = nodes[order, 1:4]
+        index = {int(i): k for k, i in enumerate(nodes[order, 0])}
+        conn = np.vectorize(index.__getitem__)(elem[:, :8])
+        fixed: list[int] = []
+        for name in ("jawAttachments.txt", "hyoidAttachments.txt"):
+            p = geometry / name
+            if p.is_file():
+                fixed += [index[int(t)] for t in p.read_text().split()]
+        if not fixed:  # fall back to the lowest nodes
+            fixed = [int(i) for i in np.flatnonzero(X[:, 2] < X[:, 2].min() + 0.005)]
+        return Mesh(X, {"hex8": conn}), np.unique(fixed), "ArtiSynth generic tongue (../shared)"
+    mesh = structured_hex_mesh((0.07, 0.06, 0.05), (11, 9, 7))
+    return mesh, np.flatnonzero(mesh.nodes[:, 2] < 1e-9), "structured hex block 70 x 60 x 50 mm"
+
+
+def build(mesh: Mesh, fixed: np.ndarray) -> FEModel:
+    model = FEModel(mesh, MooneyRivlin(c10=1037.0, c20=486.0), density=1040.0, rayleigh=(40.0, 0.03))
+    model.fix_nodes(fixed)
+    conn = mesh.cells["hex8"]
+    cent = mesh.nodes[conn].mean(axis=1)
+    origin = mesh.nodes[fixed].mean(axis=0)
+    # a genioglossus-like fan: the third of the elements nearest the midplane (y), from the jaw origin
+    mid = np.median(cent[:, 1])
+    order = np.argsort(np.abs(cent[:, 1] - mid))
+    el = np.sort(order[: len(order) // 3])
+    d = cent[el] - origin
+    model.add_bundle("GG", el, d / np.linalg.norm(d, axis=1, keepdims=True), BlemkerFibre())
+    return model
+
+
+def cook_tip(n: int, formulation: str) -> float:
+    """Cook's membrane (plane strain, nu = 0.499 neo-Hookean): top-corner vertical displacement, mm."""
+    from workbench.fem.materials import NeoHookean
+
+    m = structured_hex_mesh((1.0, 1.0, 1.0), (n, n, 1))
+    xi, eta, z = m.nodes.T
+    X = np.column_stack([48.0 * xi, 44.0 * xi + eta * (44.0 - 28.0 * xi), z])
+    mesh = m.with_nodes(X)
+    E, nu = 240.565, 0.499
+    model = FEModel(mesh, NeoHookean(E / (2 * (1 + nu)), E / (3 * (1 - 2 * nu))), formulation=formulation)
+    model.fix_nodes(np.arange(mesh.n_nodes), "z")
+    model.fix_nodes(np.flatnonzero(xi < 1e-12), "xy")
+    right = np.flatnonzero(xi > 1 - 1e-12)
+    j = np.round(eta[right] * n).astype(int)
+    model.nodal_forces[right, 1] = 6.25 * (16.0 / n) * np.where((j == 0) | (j == n), 0.5, 1.0) / 2.0
+    static_solve(model, load_steps=4)
+    corner = np.flatnonzero((xi > 1 - 1e-12) & (eta > 1 - 1e-12))
+    return float((model.state.x[corner, 1] - X[corner, 1]).mean())
+
+
+def make_figures(out: Path) -> list[Path]:
+    """Cook's membrane convergence and the activated tongue (PNG files in ``out``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    ns = [4, 10, 15, 20, 25, 30]
+    ref = [6.141, 6.746, 6.824, 6.859, 6.873, 6.891]
+    md = [cook_tip(n, "mean_dilatation") for n in ns]
+    disp = [cook_tip(n, "displacement") for n in ns]
+    fig, ax = plt.subplots(figsize=(5.5, 3.6), dpi=100)
+    ax.plot(ns, ref, "k--", label="reference F-bar Q1 (OpenGeoSys)")
+    ax.plot(ns, md, "o-", label="workbench, mean dilatation")
+    ax.plot(ns, disp, "s-", label="workbench, plain displacement (locks)")
+    ax.set_xlabel("elements per side")
+    ax.set_ylabel("top-corner displacement (mm)")
+    ax.set_title("Cook's membrane, neo-Hookean, nu = 0.499")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    p = out / "cook_membrane.png"
+    fig.savefig(p)
+    plt.close(fig)
+    paths.append(p)
+    mesh, fixed, what = tongue_mesh()
+    model = build(mesh, fixed)
+    static_solve(model, {"GG": 0.1})
+    d = np.linalg.norm(model.state.x - mesh.nodes, axis=1) * 1000
+    fig, axs = plt.subplots(1, 2, figsize=(8, 3.6), dpi=100, sharex=True, sharey=True)
+    for a, X, title in ((axs[0], mesh.nodes, "rest"), (axs[1], model.state.x, "10 % GG-like bundle")):
+        sc = a.scatter(X[:, 0] * 1000, X[:, 2] * 1000, c=d, s=6, cmap="viridis", vmin=0, vmax=float(d.max()))
+        a.scatter(mesh.nodes[fixed, 0] * 1000, mesh.nodes[fixed, 2] * 1000, s=8, c="red", marker="x")
+        a.set_title(title)
+        a.set_aspect("equal")
+        a.set_xlabel("x (mm)")
+    axs[0].set_ylabel("z (mm)")
+    fig.colorbar(sc, ax=axs, label="displacement (mm)")
+    fig.suptitle(f"{what}: static equilibrium (red x = fixed attachment nodes)", fontsize=9)
+    p = out / "tongue_activation.png"
+    fig.savefig(p)
+    plt.close(fig)
+    paths.append(p)
+    return paths
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="workbench bench fem", description=__doc__.splitlines()[0] if __doc__ else None)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=0.5, help="simulated seconds per dynamics run")
+    ap.add_argument("--h", type=float, default=0.01)
+    ap.add_argument("--figures", nargs="?", const="tests/benchmarks/figures/fem", default=None,
+                    help="also write the README figures (PNG) to this folder and exit")
+    args = ap.parse_args(list(argv or []))
+    if args.figures:
+        for path in make_figures(Path(args.figures)):
+            print(f"wrote {path}")
+        return 0
+    mesh, fixed, what = tongue_mesh()
+    print(f"mesh: {what}: {mesh.n_nodes} nodes, {mesh.n_elements} hex, {len(fixed)} fixed nodes, "
+          f"{3 * (mesh.n_nodes - len(fixed))} free dofs")
+    warm = build(mesh, fixed)
+    static_solve(warm, {"GG": 0.01})  # compiles the element kernel once
+    ts, cs, its, disp = [], [], [], []
+    for _ in range(args.repeats):
+        model = build(mesh, fixed)
+        t0, c0 = time.perf_counter(), time.process_time()
+        r = static_solve(model, {"GG": 0.1})
+        ts.append(time.perf_counter() - t0)
+        cs.append(time.process_time() - c0)
+        its.append(r.iterations)
+        disp.append(float(np.linalg.norm(model.state.x - mesh.nodes, axis=1).max()))
+    print(f"static equilibrium, 10 % GG: median {statistics.median(ts):.3f} s wall, {statistics.median(cs):.3f} s CPU "
+          f"over {args.repeats} runs ({its[0]} Newton iterations, max displacement {1000 * disp[0]:.2f} mm; "
+          "goal <= 3 s, aim 1 s)")
+    walls, cpus, facts, pcg = [], [], [], []
+    n = 1
+    disp_dyn = 0.0
+    for _ in range(args.repeats):
+        model = build(mesh, fixed)
+        t0, c0 = time.perf_counter(), time.process_time()
+        traj = forward_simulate(model, {"GG": 0.1}, args.duration, h=args.h)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+        n = len(traj.times) - 1
+        lin = model.linear_solver("dynamic")
+        facts.append(lin.factorizations)
+        pcg.append(lin.iterations)
+        disp_dyn = float(np.linalg.norm(traj.nodes[-1] - mesh.nodes, axis=1).max())
+    w, c = statistics.median(walls), statistics.median(cpus)
+    print(f"implicit dynamics h = {1000 * args.h:.0f} ms, {n} steps: median {1000 * w / n:.1f} ms per step wall "
+          f"({args.duration / w:.2f}x real time), {1000 * c / n:.1f} ms per step CPU ({args.duration / c:.2f}x real "
+          f"time); goal >= 0.2x, aim 1x; {facts[0]} factorisations, {pcg[0]} preconditioned CG iterations; "
+          f"max displacement after {args.duration:.2f} s {1000 * disp_dyn:.2f} mm")
+    print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    return 0

@@ -1,0 +1,311 @@
+"""Compiled element kernel (numba): energy, nodal forces and tangent of a block of elements.
+
+Same formulation as :func:`workbench.fem.materials.invariant_kernel` (which stays the vectorised
+reference): invariants of C = F^T F, isochoric Mooney-Rivlin, bulk term per element (mean dilatation) or
+per quadrature point, Blemker fibre term on the isochoric fibre stretch. Used for the tangent, where the
+vectorised NumPy version allocates large temporaries per quadrature point.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_VI = np.array([0, 1, 2, 0, 1, 0])
+_VJ = np.array([0, 1, 2, 1, 2, 2])
+
+
+@njit(cache=True)
+def _active(r: float) -> tuple[float, float, float]:
+    if 0.4 <= r <= 0.6:
+        return 9.0 * (r - 0.4) ** 2, 3.0 * (r - 0.4) ** 3, 18.0 * (r - 0.4)
+    f14 = 0.024 + 0.8 + 4.0 / 3.0 * (-0.128)
+    if 0.6 < r < 1.4:
+        return 1.0 - 4.0 * (1.0 - r) ** 2, 0.024 + (r - 0.6) + 4.0 / 3.0 * ((1.0 - r) ** 3 - 0.064), 8.0 * (1.0 - r)
+    if 1.4 <= r <= 1.6:
+        return 9.0 * (r - 1.6) ** 2, f14 + 3.0 * (r - 1.6) ** 3 + 0.024, 18.0 * (r - 1.6)
+    if r > 1.6:
+        return 0.0, f14 + 0.024, 0.0
+    return 0.0, 0.0, 0.0
+
+
+@njit(cache=True)
+def _passive(r: float, rs: float, p1: float, p2: float, p3: float, p4: float) -> tuple[float, float, float]:
+    if r <= 1.0:
+        return 0.0, 0.0, 0.0
+    if r <= rs:
+        e = np.exp(p2 * (r - 1.0))
+        return p1 * (e - 1.0), p1 * ((e - 1.0) / p2 - (r - 1.0)), p1 * p2 * e
+    Fs = p1 * ((np.exp(p2 * (rs - 1.0)) - 1.0) / p2 - (rs - 1.0))
+    return p3 * r + p4, Fs + 0.5 * p3 * (r * r - rs * rs) + p4 * (r - rs), p3
+
+
+@njit(cache=True)
+def _inv3(A: np.ndarray, out: np.ndarray) -> float:
+    d = (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]) - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+         + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))
+    out[0, 0] = (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]) / d
+    out[0, 1] = (A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]) / d
+    out[0, 2] = (A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]) / d
+    out[1, 0] = (A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]) / d
+    out[1, 1] = (A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]) / d
+    out[1, 2] = (A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]) / d
+    out[2, 0] = (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]) / d
+    out[2, 1] = (A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]) / d
+    out[2, 2] = (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) / d
+    return d
+
+
+@njit(cache=True)
+def _bulk(j: float, kappa: float, log: bool) -> tuple[float, float, float]:
+    if log:
+        lj = np.log(j)
+        return 0.5 * kappa * lj * lj, kappa * lj / j, kappa * (1.0 - lj) / (j * j)
+    return 0.5 * kappa * (j - 1.0) ** 2, kappa * (j - 1.0), kappa
+
+
+@njit(cache=True)
+def element_kernel(x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarray, coef: np.ndarray,
+                   kappa: np.ndarray, blog: np.ndarray, bulk_mode: int, fptr: np.ndarray, fidx: np.ndarray,
+                   fdir: np.ndarray, fpar: np.ndarray, need_tangent: bool, dofs: np.ndarray, scatter: np.ndarray,
+                   grad: np.ndarray, data: np.ndarray) -> tuple[float, int]:
+    """Adds the elements' energy gradient to grad (3n,) and tangent to the CSR data (nnz,).
+
+    coef (m, 5) Mooney-Rivlin coefficients; kappa (m,), blog (m,) bulk term; bulk_mode 0 none, 1 mean
+    dilatation, 2 per quadrature point. Fibre families of element e: entries fptr[e]..fptr[e+1] of fidx
+    (row of fpar) and fdir (entries, q, 3) unit reference directions; fpar (families, 8) = [activation,
+    sigma_max, lambda_opt, r_star, p1, p2, p3, p4]. dofs (m, 3k) and scatter (m, 9k^2) map into grad and
+    data. Returns (energy J, first element with a non-positive Jacobian, or -1).
+    """
+    m, q, k = G.shape[0], G.shape[1], G.shape[2]
+    nk = 3 * k
+    energy_total = 0.0
+    maxfam = 1
+    for e in range(m):
+        maxfam = max(maxfam, fptr[e + 1] - fptr[e])
+    fe = np.zeros(nk)
+    Ke = np.zeros((nk, nk))
+    Kv = np.zeros((nk, nk))
+    F = np.empty((3, 3))
+    C = np.empty((3, 3))
+    Ci = np.empty((3, 3))
+    Fi = np.empty((3, 3))
+    S = np.empty((3, 3))
+    dv = np.empty((3, 6))
+    psi = np.empty(3)
+    psi2 = np.empty((3, 3))
+    famw = np.empty((maxfam, 3))
+    famv = np.empty((maxfam, 6))
+    D = np.empty((6, 6))
+    B = np.empty((6, nk))
+    DB = np.empty((6, nk))
+    dV = np.empty(nk)
+    g = np.empty((k, 3))
+    for e in range(m):
+        V = 0.0
+        V0 = 0.0
+        Ee = 0.0
+        nf = fptr[e + 1] - fptr[e]
+        for a in range(nk):
+            fe[a] = 0.0
+            dV[a] = 0.0
+            for b in range(nk):
+                Ke[a, b] = 0.0
+                Kv[a, b] = 0.0
+        for qq in range(q):
+            w = wJ[e, qq]
+            V0 += w
+            for i in range(3):
+                for j in range(3):
+                    s = 0.0
+                    for a in range(k):
+                        s += x[conn[e, a], i] * G[e, qq, a, j]
+                    F[i, j] = s
+            detF = _inv3(F, Fi)
+            if detF <= 0.0:
+                return energy_total, e
+            for i in range(3):
+                for j in range(3):
+                    C[i, j] = F[0, i] * F[0, j] + F[1, i] * F[1, j] + F[2, i] * F[2, j]
+            I1 = C[0, 0] + C[1, 1] + C[2, 2]
+            trC2 = 0.0
+            for i in range(3):
+                for j in range(3):
+                    trC2 += C[i, j] * C[j, i]
+            I2 = 0.5 * (I1 * I1 - trC2)
+            I3 = _inv3(C, Ci)
+            t = I3 ** (-1.0 / 3.0)
+            dt = -t / (3.0 * I3)
+            ddt = 4.0 * t / (9.0 * I3 * I3)
+            W = 0.0
+            for a in range(3):
+                psi[a] = 0.0
+                for b in range(3):
+                    psi2[a, b] = 0.0
+            # isochoric Mooney-Rivlin on y1 = I1 t, y2 = I2 t^2
+            I1b, I2b = I1 * t, I2 * t * t
+            a1, a2 = I1b - 3.0, I2b - 3.0
+            c10, c01, c11, c20, c02 = coef[e, 0], coef[e, 1], coef[e, 2], coef[e, 3], coef[e, 4]
+            W += c10 * a1 + c01 * a2 + c11 * a1 * a2 + c20 * a1 * a1 + c02 * a2 * a2
+            W1 = c10 + c11 * a2 + 2.0 * c20 * a1
+            W2 = c01 + c11 * a1 + 2.0 * c02 * a2
+            W11, W22, W12 = 2.0 * c20, 2.0 * c02, c11
+            d1 = (t, 0.0, I1 * dt)
+            d2 = (0.0, t * t, 2.0 * I2 * t * dt)
+            for a in range(3):
+                psi[a] += W1 * d1[a] + W2 * d2[a]
+                for b in range(3):
+                    psi2[a, b] += W11 * d1[a] * d1[b] + W22 * d2[a] * d2[b] + W12 * (d1[a] * d2[b] + d2[a] * d1[b])
+            psi2[0, 2] += W1 * dt
+            psi2[2, 0] += W1 * dt
+            psi2[2, 2] += W1 * I1 * ddt
+            psi2[1, 2] += W2 * 2.0 * t * dt
+            psi2[2, 1] += W2 * 2.0 * t * dt
+            psi2[2, 2] += W2 * 2.0 * I2 * (dt * dt + t * ddt)
+            # fibre families on L = I4 t (isochoric fibre stretch squared)
+            for jf in range(nf):
+                ent = fptr[e] + jf
+                a0 = fdir[ent, qq, 0]
+                a1_ = fdir[ent, qq, 1]
+                a2_ = fdir[ent, qq, 2]
+                I4 = (a0 * (C[0, 0] * a0 + C[0, 1] * a1_ + C[0, 2] * a2_)
+                      + a1_ * (C[1, 0] * a0 + C[1, 1] * a1_ + C[1, 2] * a2_)
+                      + a2_ * (C[2, 0] * a0 + C[2, 1] * a1_ + C[2, 2] * a2_))
+                L = I4 * t
+                lb = np.sqrt(L)
+                pf = fidx[ent]
+                act, smax, lopt = fpar[pf, 0], fpar[pf, 1], fpar[pf, 2]
+                r = lb / lopt
+                fa, Fa, da = _active(r)
+                fp, Fp, dp = _passive(r, fpar[pf, 3], fpar[pf, 4], fpar[pf, 5], fpar[pf, 6], fpar[pf, 7])
+                W += smax * (act * Fa + Fp)
+                dwf = smax * (act * fa + fp) / lopt
+                ddwf = smax * (act * da + dp) / (lopt * lopt)
+                WL = dwf / (2.0 * lb)
+                WLL = (ddwf - dwf / lb) / (4.0 * L)
+                dL3 = I4 * dt
+                psi[2] += WL * dL3
+                psi2[2, 2] += WLL * dL3 * dL3 + WL * I4 * ddt
+                famw[jf, 0] = WL * t
+                famw[jf, 1] = WLL * t * t
+                famw[jf, 2] = WLL * t * dL3 + WL * dt
+                av = (a0, a1_, a2_)
+                for c in range(6):
+                    famv[jf, c] = av[_VI[c]] * av[_VJ[c]]
+            if bulk_mode == 2:
+                J = np.sqrt(I3)
+                u, du, ddu = _bulk(J, kappa[e], blog[e])
+                W += u
+                dJ = 0.5 / J
+                psi[2] += du * dJ
+                psi2[2, 2] += ddu * dJ * dJ - du * 0.25 / (J * J * J)
+            Ee += w * W
+            for i in range(3):
+                for j in range(3):
+                    dI1 = 1.0 if i == j else 0.0
+                    S[i, j] = 2.0 * (psi[0] * dI1 + psi[1] * (I1 * dI1 - C[i, j]) + psi[2] * I3 * Ci[i, j])
+            for jf in range(nf):
+                for c in range(6):
+                    v = 2.0 * famw[jf, 0] * famv[jf, c]
+                    S[_VI[c], _VJ[c]] += v
+                    if c >= 3:
+                        S[_VJ[c], _VI[c]] += v
+            for a in range(k):
+                for i in range(3):
+                    s = 0.0
+                    for J_ in range(3):
+                        PiJ = F[i, 0] * S[0, J_] + F[i, 1] * S[1, J_] + F[i, 2] * S[2, J_]
+                        s += PiJ * G[e, qq, a, J_]
+                    fe[3 * a + i] += w * s
+            if bulk_mode == 1:
+                wd = w * detF
+                V += wd
+                for a in range(k):
+                    for i in range(3):
+                        g[a, i] = G[e, qq, a, 0] * Fi[0, i] + G[e, qq, a, 1] * Fi[1, i] + G[e, qq, a, 2] * Fi[2, i]
+                        dV[3 * a + i] += wd * g[a, i]
+                if need_tangent:
+                    for a in range(k):
+                        for i in range(3):
+                            for b in range(k):
+                                for kk in range(3):
+                                    Kv[3 * a + i, 3 * b + kk] += wd * (g[a, i] * g[b, kk] - g[a, kk] * g[b, i])
+            if not need_tangent:
+                continue
+            for c in range(6):
+                I_, J_ = _VI[c], _VJ[c]
+                dv[0, c] = 1.0 if I_ == J_ else 0.0
+                dv[1, c] = I1 * dv[0, c] - C[I_, J_]
+                dv[2, c] = I3 * Ci[I_, J_]
+            for c in range(6):
+                I_, J_ = _VI[c], _VJ[c]
+                for d in range(c, 6):
+                    K_, L_ = _VI[d], _VJ[d]
+                    s = 0.0
+                    for a in range(3):
+                        for b in range(3):
+                            s += psi2[a, b] * dv[a, c] * dv[b, d]
+                    if c < 3 and d < 3:
+                        s += psi[1]
+                    if c == d:
+                        s -= psi[1] * (1.0 if c < 3 else 0.5)
+                    codot = 0.5 * (Ci[I_, K_] * Ci[J_, L_] + Ci[I_, L_] * Ci[J_, K_])
+                    s += psi[2] * I3 * (Ci[I_, J_] * Ci[K_, L_] - codot)
+                    for jf in range(nf):
+                        s += (famw[jf, 1] * famv[jf, c] * famv[jf, d]
+                              + famw[jf, 2] * (famv[jf, c] * dv[2, d] + dv[2, c] * famv[jf, d]))
+                    D[c, d] = 4.0 * s
+                    D[d, c] = 4.0 * s
+            for c in range(6):
+                I_, J_ = _VI[c], _VJ[c]
+                for a in range(k):
+                    for i in range(3):
+                        v = F[i, I_] * G[e, qq, a, J_]
+                        if c >= 3:
+                            v += F[i, J_] * G[e, qq, a, I_]
+                        B[c, 3 * a + i] = v
+            for c in range(6):
+                for col in range(nk):
+                    s = 0.0
+                    for d in range(6):
+                        s += D[c, d] * B[d, col]
+                    DB[c, col] = w * s
+            for r_ in range(nk):
+                for col in range(r_, nk):
+                    s = 0.0
+                    for c in range(6):
+                        s += B[c, r_] * DB[c, col]
+                    Ke[r_, col] += s
+            for a in range(k):
+                for b in range(a, k):
+                    s = 0.0
+                    for I_ in range(3):
+                        for J_ in range(3):
+                            s += G[e, qq, a, I_] * S[I_, J_] * G[e, qq, b, J_]
+                    s *= w
+                    for i in range(3):
+                        Ke[3 * a + i, 3 * b + i] += s
+        if bulk_mode == 1:
+            if V <= 0.0:
+                return energy_total, e
+            u, du, ddu = _bulk(V / V0, kappa[e], blog[e])
+            Ee += V0 * u
+            for a in range(nk):
+                fe[a] += du * dV[a]
+        energy_total += Ee
+        for a in range(nk):
+            grad[dofs[e, a]] += fe[a]
+        if need_tangent:
+            # material and geometric parts were accumulated in the upper triangle
+            for r_ in range(nk):
+                for col in range(r_ + 1, nk):
+                    Ke[col, r_] = Ke[r_, col]
+            if bulk_mode == 1:
+                Vi = 1.0 / V0
+                for r_ in range(nk):
+                    for col in range(nk):
+                        Ke[r_, col] += du * Kv[r_, col] + ddu * Vi * dV[r_] * dV[col]
+            for r_ in range(nk):
+                for col in range(nk):
+                    data[scatter[e, r_ * nk + col]] += Ke[r_, col]
+    return energy_total, -1

@@ -1,0 +1,150 @@
+"""Sparse direct solves that reuse one factorisation over many similar matrices.
+
+``ReusedFactorization.solver(A)`` returns a function solving ``A x = b``. It factorises A (sparse
+Cholesky through ``cholespy`` when installed and A is positive definite, else SuperLU); for later
+matrices of the same pattern (the next time step, the next Newton iteration) it runs conjugate
+gradients preconditioned by the stored factors, which converge in a few iterations while the matrix
+changes slowly, and refactorises when they do not (so every solve meets the tolerance).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from workbench.errors import ConvergenceError
+
+log = logging.getLogger(__name__)
+
+try:  # optional, faster sparse Cholesky
+    from cholespy import CholeskySolverD, MatrixType
+except ImportError:  # pragma: no cover - depends on the environment
+    CholeskySolverD = None
+    MatrixType = None
+
+
+def factorize(A: sp.spmatrix, cholesky: bool = True) -> Callable[[np.ndarray], np.ndarray]:
+    """Direct solver for a square sparse matrix (Cholesky if possible and allowed, else LU).
+
+    The returned function has an attribute ``cholesky`` telling which was used.
+    """
+    A = sp.csc_matrix(A)
+    n = A.shape[0]
+    if cholesky and CholeskySolverD is not None:
+        try:
+            ch = CholeskySolverD(n, A.indptr.astype(np.int32), A.indices.astype(np.int32),
+                                 np.ascontiguousarray(A.data, dtype=np.float64), MatrixType.CSC)
+
+            def solve_ch(b: np.ndarray) -> np.ndarray:
+                b = np.ascontiguousarray(b, dtype=np.float64)
+                x = np.zeros_like(b)
+                ch.solve(b, x)
+                return x
+
+            x = solve_ch(np.ones(n))
+            if np.isfinite(x).all():
+                solve_ch.cholesky = True  # type: ignore[attr-defined]
+                return solve_ch
+        except (RuntimeError, ValueError):
+            pass
+    try:
+        lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    except RuntimeError:
+        try:
+            lu = spla.splu(A)
+        except RuntimeError as exc:
+            raise ConvergenceError(f"singular system matrix ({exc}); is the model constrained enough?") from exc
+    def solve_lu(b: np.ndarray) -> np.ndarray:
+        return lu.solve(np.asarray(b, dtype=np.float64))
+
+    solve_lu.cholesky = False  # type: ignore[attr-defined]
+    return solve_lu
+
+
+class ReusedFactorization:
+    """Keeps one factorisation and solves nearby matrices by preconditioned conjugate gradients."""
+
+    def __init__(self, rtol: float = 1e-9, max_iter: int = 25, refactor_after: int = 8) -> None:
+        self.rtol = rtol
+        self.max_iter = max_iter
+        self.refactor_after = refactor_after
+        self._stale = False
+        self._skip_cholesky = 0
+        self._factor: Callable[[np.ndarray], np.ndarray] | None = None
+        self._shape: tuple[int, int] | None = None
+        self.factorizations = 0
+        self.iterations = 0
+
+    def reset(self) -> None:
+        self._factor = None
+
+    def _refactor(self, A: sp.spmatrix) -> Callable[[np.ndarray], np.ndarray]:
+        # after a failed Cholesky (matrix not positive definite) use LU for the next few factorisations
+        self._factor = factorize(A, cholesky=self._skip_cholesky == 0)
+        if getattr(self._factor, "cholesky", False) or self._skip_cholesky:
+            self._skip_cholesky = max(self._skip_cholesky - 1, 0)
+        else:
+            self._skip_cholesky = 10
+        self._shape = A.shape
+        self.factorizations += 1
+        return self._factor
+
+    def solver(self, A: sp.spmatrix, fresh: bool = False) -> Callable[[np.ndarray], np.ndarray]:
+        """A function ``b -> x`` with ``A x = b`` to relative residual ``rtol`` (b (ndof,) or (ndof, k))."""
+        A = sp.csr_matrix(A)
+        if fresh or self._stale or self._factor is None or self._shape != A.shape:
+            self._stale = False
+            return self._refactor(A)
+        state = {"exact": False}
+
+        def solve(b: np.ndarray) -> np.ndarray:
+            b = np.asarray(b, dtype=np.float64)
+            if b.ndim == 2:
+                return np.column_stack([solve(col) for col in b.T]) if b.shape[1] else np.zeros_like(b)
+            if state["exact"]:
+                assert self._factor is not None
+                return self._factor(b)
+            x = self._pcg(A, b)
+            if x is None:
+                state["exact"] = True
+                return self._refactor(A)(b)
+            return x
+
+        return solve
+
+    def _pcg(self, A: sp.csr_matrix, b: np.ndarray) -> np.ndarray | None:
+        assert self._factor is not None
+        f = self._factor
+        nb = float(np.linalg.norm(b))
+        if nb == 0.0:
+            return np.zeros_like(b)
+        tol = self.rtol * nb
+        x = f(b)
+        r = b - A @ x
+        if np.linalg.norm(r) <= tol:
+            return x
+        z = f(r)
+        p = z.copy()
+        rz = float(r @ z)
+        for it in range(self.max_iter):
+            self.iterations += 1
+            if it >= self.refactor_after:
+                self._stale = True
+            Ap = A @ p
+            pAp = float(p @ Ap)
+            if not pAp > 0:
+                return None
+            a = rz / pAp
+            x += a * p
+            r -= a * Ap
+            if np.linalg.norm(r) <= tol:
+                return x
+            z = f(r)
+            rz_new = float(r @ z)
+            p = z + (rz_new / rz) * p
+            rz = rz_new
+        return None

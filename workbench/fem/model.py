@@ -1,0 +1,798 @@
+"""The FE model: mesh + materials, fixed and attached nodes, rigid bodies, actuators, markers, joints (SI).
+
+Reduced coordinates: the free node components (in node-major order) followed by 6 per dynamic rigid
+body (translation of the centre of mass, then a world-frame rotation vector). ``P`` (3n, ndof) maps reduced
+velocities to node velocities (zero rows for fixed components, ``[I, -[d]x]`` rows for nodes attached to a
+body at world offset d).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from workbench.errors import InputError
+from workbench.fem.actuators import BlemkerFibre, ConstantForce, LinearSpring, PeckLaw
+from workbench.fem.assembly import Assembler, FibreSet, InvertedElementError
+from workbench.fem.elements import CENTRES, QUADRATURE, inside_natural, shape_functions
+from workbench.fem.linear import ReusedFactorization
+from workbench.fem.materials import MooneyRivlin
+from workbench.fem.mesh import CELL_TYPES, Mesh
+from workbench.fem.points import BodyPoint, FixedPoint, Marker, NodePoint, Point
+from workbench.fem.rigid import RigidBody, rotation, skew
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class State:
+    """Configuration and velocities: x, v (n, 3) m, m/s; body_p (nb, 3) m; body_R (nb, 3, 3);
+    body_v (nb, 6) [linear m/s, angular rad/s, world frame]; time s."""
+
+    x: np.ndarray
+    v: np.ndarray
+    body_p: np.ndarray
+    body_R: np.ndarray
+    body_v: np.ndarray
+    time: float = 0.0
+
+    def copy(self) -> State:
+        return State(self.x.copy(), self.v.copy(), self.body_p.copy(), self.body_R.copy(), self.body_v.copy(),
+                     self.time)
+
+
+@dataclass
+class Bundle:
+    name: str
+    elements: np.ndarray
+    fibres: FibreSet
+    stiffening: bool = True
+
+
+@dataclass
+class FibreMuscle:
+    name: str
+    segments: np.ndarray  #: (s, 2) node indices (from, to)
+    weights: np.ndarray  #: (s,) share of max_force per segment
+    max_force: float
+    law: PeckLaw | ConstantForce
+    elements: np.ndarray  #: stiffened elements
+
+
+@dataclass
+class AxialMuscle:
+    name: str
+    origin: Point
+    insertion: Point
+    law: PeckLaw | LinearSpring
+
+
+@dataclass
+class ForceEvaluation:
+    """Energy (J), reduced force (ndof,) N (no damping), reduced stiffness K = -df/dq (ndof, ndof),
+    the reduced FE stiffness used for Rayleigh damping, the reduced mass matrix and P (3n, ndof)."""
+
+    energy: float
+    force: np.ndarray
+    K: sp.csr_matrix | None
+    K_fe: sp.csr_matrix | None
+    M: sp.csr_matrix
+    P: sp.csr_matrix
+    M_fe: sp.csr_matrix  #: reduced mass of the FE nodes alone (for Rayleigh damping)
+
+
+def _as_materials(material: object, n: int) -> list[MooneyRivlin]:
+    if isinstance(material, MooneyRivlin):
+        return [material] * n
+    if isinstance(material, Sequence) and len(material) == n and all(isinstance(m, MooneyRivlin) for m in material):
+        return list(material)
+    raise InputError(f"material must be a MooneyRivlin / NeoHookean or a sequence of {n} of them", "material")
+
+
+class FEModel:
+    """A finite-element model of soft tissue, optionally coupled to rigid bodies. See the package docstring."""
+
+    def __init__(self, mesh: Mesh, material: object, density: float | np.ndarray = 1040.0,
+                 rayleigh: tuple[float, float] = (40.0, 0.03), formulation: str = "mean_dilatation",
+                 gravity: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
+        if formulation not in ("mean_dilatation", "displacement"):
+            raise InputError("must be 'mean_dilatation' or 'displacement'", "formulation")
+        self.mesh = mesh
+        self.assembler = Assembler(mesh)
+        ne, nn = mesh.n_elements, mesh.n_nodes
+        mats = _as_materials(material, ne)
+        self.materials = mats
+        self.coef = np.array([m.coefficients()[:5] for m in mats])
+        self.kappa = np.array([m.bulk_modulus for m in mats])
+        self.bulk_log = np.array([m.bulk == "log" for m in mats])
+        self.stiffening = np.array([m.stiffening for m in mats])
+        self.stiffen_bulk = np.array([m.stiffen_bulk for m in mats])
+        dens = np.broadcast_to(np.asarray(density, dtype=np.float64), (ne,)).copy()
+        if (dens <= 0).any():
+            raise InputError("must be > 0", "density")
+        self.density = dens
+        self.node_mass = self.assembler.lumped_mass(dens)
+        self.rayleigh = (float(rayleigh[0]), float(rayleigh[1]))
+        self.formulation = formulation
+        self.gravity = np.asarray(gravity, dtype=np.float64).reshape(3)
+        self.element_volumes = self.assembler.element_volumes()
+        self.bodies: list[RigidBody] = []
+        self._fixed = np.zeros((nn, 3), bool)
+        self._attached = np.full(nn, -1)
+        self._attach_local = np.zeros((nn, 3))
+        self.bundles: dict[str, Bundle] = {}
+        self.fibre_muscles: dict[str, FibreMuscle] = {}
+        self.axial_muscles: dict[str, AxialMuscle] = {}
+        self.exciters: dict[str, dict[str, float]] = {}
+        self.constraints: list = []
+        self.markers: list[Marker] = []
+        self.nodal_forces = np.zeros((nn, 3))
+        self.controls: dict[str, float] = {}
+        self.state = State(mesh.nodes.copy(), np.zeros((nn, 3)), np.zeros((0, 3)), np.zeros((0, 3, 3)),
+                           np.zeros((0, 6)))
+        #: positions of fixed components before their last move (static_solve ramps from them)
+        self.prescribed_from = mesh.nodes.copy()
+        self._layout_cache: tuple | None = None
+        #: purpose ("static", "dynamic") -> reused factorisation of the system matrix
+        self.solver_cache: dict[str, ReusedFactorization] = {}
+        self._centroids: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ structure
+    @property
+    def n_nodes(self) -> int:
+        return self.mesh.n_nodes
+
+    def linear_solver(self, purpose: str) -> ReusedFactorization:
+        return self.solver_cache.setdefault(purpose, ReusedFactorization())
+
+    def fix_nodes(self, nodes: Sequence[int] | np.ndarray, components: str = "xyz",
+                  positions: np.ndarray | None = None) -> None:
+        """Fixes components (subset of "xyz") of nodes (k,); optional new positions (k, 3) m."""
+        idx = self._node_indices(nodes, "nodes")
+        comp = ["xyz".index(c) for c in components if c in "xyz"]
+        if not comp or len(comp) != len(components):
+            raise InputError(f"components must be letters of 'xyz', got {components!r}", "components")
+        if (self._attached[idx] >= 0).any():
+            raise InputError("some nodes are attached to a body", "nodes")
+        if positions is not None:
+            pos = np.asarray(positions, dtype=np.float64)
+            if pos.shape != (len(idx), 3):
+                raise InputError(f"positions must be ({len(idx)}, 3), got {pos.shape}", "positions")
+            for c in comp:
+                self.prescribed_from[idx, c] = self.state.x[idx, c]
+                self.state.x[idx, c] = pos[:, c]
+        for c in comp:
+            self._fixed[idx, c] = True
+            self.state.v[idx, c] = 0.0
+        self._layout_cache = None
+
+    def free_nodes(self, nodes: Sequence[int] | np.ndarray) -> None:
+        """Releases fixed components of nodes (k,)."""
+        idx = self._node_indices(nodes, "nodes")
+        self._fixed[idx] = False
+        self._layout_cache = None
+
+    def add_rigid_body(self, body: RigidBody) -> RigidBody:
+        if any(b.name == body.name for b in self.bodies):
+            raise InputError(f"a body named {body.name!r} exists", "body")
+        self.bodies.append(body)
+        s = self.state
+        s.body_p = np.vstack([s.body_p, body.position[None]])
+        s.body_R = np.concatenate([s.body_R, np.eye(3)[None]])
+        s.body_v = np.vstack([s.body_v, np.zeros((1, 6))])
+        self._layout_cache = None
+        return body
+
+    def body_index(self, name: str) -> int:
+        for i, b in enumerate(self.bodies):
+            if b.name == name:
+                return i
+        raise InputError(f"no body named {name!r}; bodies: {[b.name for b in self.bodies]}", "body")
+
+    def attach_nodes(self, nodes: Sequence[int] | np.ndarray, body: str) -> None:
+        """FE nodes (k,) move rigidly with ``body`` from now on (their current offsets are kept)."""
+        idx = self._node_indices(nodes, "nodes")
+        bi = self.body_index(body)
+        if self._fixed[idx].any():
+            raise InputError("some nodes are fixed", "nodes")
+        s = self.state
+        self._attached[idx] = bi
+        self._attach_local[idx] = (s.x[idx] - s.body_p[bi]) @ s.body_R[bi]
+        self._layout_cache = None
+
+    def body_point(self, body: str, world: Sequence[float]) -> BodyPoint:
+        bi = self.body_index(body)
+        loc = (np.asarray(world, float) - self.state.body_p[bi]) @ self.state.body_R[bi]
+        return BodyPoint(body, (float(loc[0]), float(loc[1]), float(loc[2])))
+
+    def add_bundle(self, name: str, elements: Sequence[int] | np.ndarray, directions: np.ndarray,
+                   fibre: BlemkerFibre | None = None, stiffening: bool = True) -> Bundle:
+        """Continuum muscle bundle on elements (k,) with fibre directions (k, 3) or (k, Q, 3) (reference)."""
+        self._check_name(name)
+        el = np.asarray(elements, dtype=np.int64).ravel()
+        if len(el) == 0 or el.min() < 0 or el.max() >= self.mesh.n_elements or len(np.unique(el)) != len(el):
+            raise InputError("elements must be distinct indices of the mesh's elements", name)
+        d = np.asarray(directions, dtype=np.float64)
+        rows: dict[str, np.ndarray] = {}
+        dirs: dict[str, np.ndarray] = {}
+        for b in self.assembler.blocks:
+            inb = (el >= b.elements[0]) & (el <= b.elements[-1])
+            if not inb.any():
+                continue
+            q = len(QUADRATURE[b.cell_type].weights)
+            if d.ndim == 2 and d.shape == (len(el), 3):
+                dq = np.repeat(d[inb][:, None, :], q, axis=1)
+            elif d.ndim == 3 and d.shape[0] == len(el) and d.shape[2] == 3:
+                if d.shape[1] != q:
+                    raise InputError(f"{b.cell_type} elements need {q} directions per element", name)
+                dq = d[inb]
+            else:
+                raise InputError(f"directions must be ({len(el)}, 3) or ({len(el)}, Q, 3), got {d.shape}", name)
+            nrm = np.linalg.norm(dq, axis=-1, keepdims=True)
+            if (nrm <= 0).any() or not np.isfinite(dq).all():
+                raise InputError("fibre directions must be finite and non-zero", name)
+            rows[b.cell_type] = el[inb] - b.elements[0]
+            dirs[b.cell_type] = dq / nrm
+        fs = FibreSet(fibre or BlemkerFibre(), rows, dirs)
+        bundle = Bundle(name, el, fs, stiffening)
+        self.bundles[name] = bundle
+        return bundle
+
+    def add_fibre_muscle(self, name: str, fibres: Sequence[Sequence[int]], max_force: float,
+                         law: str | PeckLaw = "constant", elements: Sequence[int] | None = None,
+                         segment_weights: np.ndarray | None = None) -> FibreMuscle:
+        """Point-to-point muscle along node polylines; each segment pulls with ``a max_force w`` (N)."""
+        self._check_name(name)
+        segs, wts = [], []
+        for fib in fibres:
+            f = self._node_indices(fib, name)
+            if len(f) < 2:
+                raise InputError("each fibre needs at least 2 nodes", name)
+            segs.append(np.column_stack([f[:-1], f[1:]]))
+            wts.append(np.full(len(f) - 1, 1.0 / len(fibres)))
+        if not segs:
+            raise InputError("no fibres", name)
+        seg = np.vstack(segs)
+        w = np.concatenate(wts) if segment_weights is None else np.asarray(segment_weights, float).ravel()
+        if len(w) != len(seg):
+            raise InputError(f"segment_weights needs {len(seg)} values", name)
+        if law == "constant":
+            lw: PeckLaw | ConstantForce = ConstantForce(1.0)
+        elif isinstance(law, PeckLaw):
+            lw = law
+        else:
+            raise InputError("law must be 'constant' or a PeckLaw", name)
+        el = np.zeros(0, np.int64) if elements is None else np.asarray(elements, np.int64).ravel()
+        fm = FibreMuscle(name, seg, w, float(max_force), lw, el)
+        self.fibre_muscles[name] = fm
+        return fm
+
+    def add_axial_muscle(self, name: str, origin: Point, insertion: Point,
+                         law: PeckLaw | LinearSpring) -> AxialMuscle:
+        """Axial muscle (PeckLaw) or passive spring (LinearSpring) between two points."""
+        self._check_name(name)
+        if not isinstance(law, PeckLaw | LinearSpring):
+            raise InputError("law must be a PeckLaw or LinearSpring", name)
+        m = AxialMuscle(name, origin, insertion, law)
+        self.axial_muscles[name] = m
+        return m
+
+    def add_exciter(self, name: str, targets: Mapping[str, float]) -> None:
+        self._check_name(name)
+        for t in targets:
+            if t not in self.actuator_names:
+                raise InputError(f"unknown actuator {t!r}", name)
+        self.exciters[name] = {k: float(v) for k, v in targets.items()}
+
+    def add_constraint(self, constraint: object) -> None:
+        if not hasattr(constraint, "evaluate"):
+            raise InputError("a constraint needs evaluate(model, state)", "constraint")
+        self.constraints.append(constraint)
+
+    def add_marker(self, position: Sequence[float], name: str | None = None) -> Marker:
+        """Marker at a world point (3,) m in the reference mesh, embedded by natural coordinates."""
+        p = np.asarray(position, dtype=np.float64).reshape(3)
+        mk = self._embed(p, name or f"marker{len(self.markers)}", self.mesh.nodes)
+        self.markers.append(mk)
+        return mk
+
+    @property
+    def actuator_names(self) -> list[str]:
+        return [*self.bundles, *self.fibre_muscles, *self.axial_muscles]
+
+    @property
+    def control_names(self) -> list[str]:
+        used = {t for ex in self.exciters.values() for t in ex}
+        return [*self.exciters, *(a for a in self.actuator_names if a not in used)]
+
+    def set_activations(self, activations: Mapping[str, float]) -> None:
+        self.controls = self._checked_controls(activations)
+
+    # ------------------------------------------------------------------ helpers
+    def _check_name(self, name: str) -> None:
+        if name in self.bundles or name in self.fibre_muscles or name in self.axial_muscles or name in self.exciters:
+            raise InputError(f"an actuator or exciter named {name!r} exists", "name")
+
+    def _node_indices(self, nodes: Sequence[int] | np.ndarray, what: str) -> np.ndarray:
+        idx = np.asarray(nodes, dtype=np.int64).ravel()
+        if len(idx) and (idx.min() < 0 or idx.max() >= self.n_nodes):
+            raise InputError(f"node indices must be in 0..{self.n_nodes - 1}", what)
+        return idx
+
+    def _checked_controls(self, activations: Mapping[str, float] | None) -> dict[str, float]:
+        if activations is None:
+            return dict(self.controls)
+        out = {}
+        known = set(self.exciters) | set(self.actuator_names)
+        for k, v in activations.items():
+            if k not in known:
+                raise InputError(f"unknown actuator or exciter {k!r}; known: {sorted(known)}", "activations")
+            v = float(v)
+            if not (0.0 <= v <= 1.0):
+                raise InputError(f"activation of {k!r} must be in [0, 1], got {v}", "activations")
+            out[k] = v
+        return out
+
+    def actuator_activations(self, controls: Mapping[str, float] | None = None) -> dict[str, float]:
+        """Actuator -> activation in [0, 1] (direct activation plus weighted exciters, clipped)."""
+        c = self.controls if controls is None else controls
+        out = {a: float(c.get(a, 0.0)) for a in self.actuator_names}
+        for ex, targets in self.exciters.items():
+            e = float(c.get(ex, 0.0))
+            if e:
+                for t, w in targets.items():
+                    out[t] += w * e
+        return {k: min(max(v, 0.0), 1.0) for k, v in out.items()}
+
+    def element_activation(self, act: Mapping[str, float]) -> np.ndarray:
+        """Summed activation per element (clipped to 1) over stiffening bundles and fibre muscles."""
+        a = np.zeros(self.mesh.n_elements)
+        for b in self.bundles.values():
+            if b.stiffening:
+                a[b.elements] += act.get(b.name, 0.0)
+        for f in self.fibre_muscles.values():
+            a[f.elements] += act.get(f.name, 0.0)
+        return np.minimum(a, 1.0)
+
+    # ------------------------------------------------------------------ dof layout
+    def layout(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """(free full dofs (k,), dof offset per body (nb,) (-1 if not dynamic), ndof)."""
+        if self._layout_cache is None:
+            free = (~self._fixed) & (self._attached < 0)[:, None]
+            fd = np.flatnonzero(free.ravel())
+            offs = np.full(len(self.bodies), -1)
+            o = len(fd)
+            for i, b in enumerate(self.bodies):
+                if b.dynamic:
+                    offs[i] = o
+                    o += 6
+            self._layout_cache = (fd, offs, o)
+            self.solver_cache.clear()
+        return self._layout_cache
+
+    @property
+    def ndof(self) -> int:
+        return self.layout()[2]
+
+    def velocity_map(self, state: State) -> sp.csr_matrix:
+        """P (3n, ndof): node velocities = P u."""
+        fd, offs, ndof = self.layout()
+        S = sp.csr_matrix((np.ones(len(fd)), (fd, np.arange(len(fd)))), shape=(3 * self.n_nodes, ndof))
+        A = self.attachment_map(state)
+        return S if A is None else (S + A).tocsr()
+
+    def attachment_map(self, state: State) -> sp.csr_matrix | None:
+        """The rows of P for nodes attached to moving bodies (3n, ndof), or None if there are none."""
+        fd, offs, ndof = self.layout()
+        att = np.flatnonzero(self._attached >= 0)
+        if not len(att):
+            return None
+        bi = self._attached[att]
+        o = offs[bi]
+        keep = o >= 0
+        if not keep.any():
+            return None
+        att, bi, o = att[keep], bi[keep], o[keep]
+        d = state.x[att] - state.body_p[bi]
+        blk = np.concatenate([np.broadcast_to(np.eye(3), (len(att), 3, 3)), -skew(d)], axis=2)  # (k, 3, 6)
+        r = 3 * att[:, None, None] + np.arange(3)[None, :, None] + np.zeros((1, 1, 6), np.int64)
+        c = o[:, None, None] + np.arange(6)[None, None, :] + np.zeros((1, 3, 1), np.int64)
+        return sp.csr_matrix((blk.ravel(), (r.ravel(), c.ravel())), shape=(3 * self.n_nodes, ndof))
+
+    def reduced_velocity(self, state: State) -> np.ndarray:
+        fd, offs, ndof = self.layout()
+        u = np.zeros(ndof)
+        u[:len(fd)] = state.v.ravel()[fd]
+        for i, o in enumerate(offs):
+            if o >= 0:
+                u[o:o + 6] = state.body_v[i]
+        return u
+
+    def displaced(self, state: State, du: np.ndarray, h: float = 1.0, set_velocity: bool = False) -> State:
+        """New state moved by ``h du`` in reduced coordinates (velocities ``du`` if set_velocity)."""
+        fd, offs, _ = self.layout()
+        s = state.copy()
+        x = s.x.ravel()
+        x[fd] += h * du[:len(fd)]
+        if set_velocity:
+            v = s.v.ravel()
+            v[fd] = du[:len(fd)]
+        for i, o in enumerate(offs):
+            if o < 0:
+                continue
+            s.body_p[i] = state.body_p[i] + h * du[o:o + 3]
+            s.body_R[i] = rotation(h * du[o + 3:o + 6]) @ state.body_R[i]
+            if set_velocity:
+                s.body_v[i] = du[o:o + 6]
+        att = np.flatnonzero(self._attached >= 0)
+        if len(att):
+            bi = self._attached[att]
+            s.x[att] = s.body_p[bi] + np.einsum("kij,kj->ki", s.body_R[bi], self._attach_local[att])
+            if set_velocity:
+                w = s.body_v[bi]
+                s.v[att] = w[:, :3] + np.cross(w[:, 3:], s.x[att] - s.body_p[bi])
+        return s
+
+    # ------------------------------------------------------------------ points
+    def point_position(self, p: Point, state: State) -> np.ndarray:
+        if isinstance(p, NodePoint):
+            return state.x[p.node].copy()
+        if isinstance(p, Marker):
+            return p.position(state.x)
+        if isinstance(p, BodyPoint):
+            bi = self.body_index(p.body)
+            return state.body_p[bi] + state.body_R[bi] @ np.asarray(p.local)
+        if isinstance(p, FixedPoint):
+            return np.asarray(p.position, dtype=np.float64)
+        raise InputError(f"unknown point type {type(p).__name__}", "point")
+
+    def point_jacobian(self, p: Point, state: State, P: sp.csr_matrix | None = None) -> np.ndarray:
+        """(3, ndof) velocity Jacobian of a point."""
+        ndof = self.ndof
+        if isinstance(p, FixedPoint):
+            return np.zeros((3, ndof))
+        if isinstance(p, BodyPoint):
+            bi = self.body_index(p.body)
+            o = self.layout()[1][bi]
+            J = np.zeros((3, ndof))
+            if o >= 0:
+                d = state.body_R[bi] @ np.asarray(p.local)
+                J[:, o:o + 3] = np.eye(3)
+                J[:, o + 3:o + 6] = -skew(d)
+            return J
+        P = self.velocity_map(state) if P is None else P
+        if isinstance(p, NodePoint):
+            return P[3 * p.node:3 * p.node + 3].toarray()
+        if isinstance(p, Marker):
+            J = np.zeros((3, ndof))
+            for n, w in zip(p.nodes, p.weights, strict=True):
+                J += w * P[3 * n:3 * n + 3].toarray()
+            return J
+        raise InputError(f"unknown point type {type(p).__name__}", "point")
+
+    def marker_positions(self, state: State | None = None) -> np.ndarray:
+        s = self.state if state is None else state
+        if not self.markers:
+            return np.zeros((0, 3))
+        return np.array([m.position(s.x) for m in self.markers])
+
+    def marker_jacobian(self, state: State | None = None) -> sp.csr_matrix:
+        """(3 nm, ndof): marker velocities (node-major) = J u."""
+        s = self.state if state is None else state
+        P = self.velocity_map(s)
+        rows, cols, vals = [], [], []
+        for i, m in enumerate(self.markers):
+            for n, w in zip(m.nodes, m.weights, strict=True):
+                for c in range(3):
+                    rows.append(3 * i + c)
+                    cols.append(3 * n + c)
+                    vals.append(w)
+        W = sp.csr_matrix((vals, (rows, cols)), shape=(3 * len(self.markers), 3 * self.n_nodes))
+        return (W @ P).tocsr()
+
+    def _embed(self, p: np.ndarray, name: str, X: np.ndarray) -> Marker:
+        if self._centroids is None:
+            self._centroids = np.zeros((self.mesh.n_elements, 3))
+            for b in self.assembler.blocks:
+                self._centroids[b.elements] = X[b.conn].mean(axis=1)
+        order = np.argsort(np.linalg.norm(self._centroids - p, axis=1))[:12]
+        best: tuple[float, int, np.ndarray] | None = None
+        for e in order:
+            b = next(bb for bb in self.assembler.blocks if bb.elements[0] <= e <= bb.elements[-1])
+            conn = b.conn[e - b.elements[0]]
+            s = natural_coordinates(b.cell_type, X[conn], p)
+            if s is None:
+                continue
+            if inside_natural(b.cell_type, s[None])[0]:
+                best = (0.0, int(e), s)
+                break
+            N, _ = shape_functions(b.cell_type, s[None])
+            dist = float(np.abs(s - CENTRES[b.cell_type]).max())
+            if best is None or dist < best[0]:
+                best = (dist, int(e), s)
+        if best is None:
+            raise InputError(f"could not embed marker at {p.tolist()} m", name)
+        _, e, s = best
+        b = next(bb for bb in self.assembler.blocks if bb.elements[0] <= e <= bb.elements[-1])
+        conn = b.conn[e - b.elements[0]]
+        N, _ = shape_functions(b.cell_type, s[None])
+        return Marker(name, e, (float(s[0]), float(s[1]), float(s[2])), tuple(int(c) for c in conn),
+                      tuple(float(w) for w in N[0]))
+
+    # ------------------------------------------------------------------ forces
+    def element_coefficients(self, act: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray]:
+        """Activation-stiffened (E, 5) Mooney-Rivlin coefficients and (E,) bulk moduli."""
+        ea = self.element_activation(act)
+        scale = 1.0 + self.stiffening * ea
+        coef = self.coef.copy()
+        coef[:, 0] *= scale
+        coef[:, 3] *= scale
+        kappa = np.where(self.stiffen_bulk, self.kappa * scale, self.kappa)
+        return coef, kappa
+
+    def evaluate(self, state: State, controls: Mapping[str, float] | None = None, need_tangent: bool = True,
+                 load_scale: float = 1.0) -> ForceEvaluation:
+        """Potential energy, reduced forces (no damping) and stiffness at ``state``.
+
+        ``load_scale`` scales gravity and the nodal forces (load stepping).
+        """
+        act = self.actuator_activations(self._checked_controls(controls) if controls is not None else None)
+        coef, kappa = self.element_coefficients(act)
+        fibres = []
+        for b in self.bundles.values():
+            b.fibres.activation = act[b.name]
+            fibres.append(b.fibres)
+        ev = self.assembler.evaluate(state.x, coef, kappa, self.bulk_log, fibres,
+                                     self.formulation == "mean_dilatation", need_tangent)
+        nn = self.n_nodes
+        grad = ev.gradient.copy()
+        energy = ev.energy
+        Kfull = ev.stiffness
+        # external loads on nodes
+        fext = load_scale * (self.nodal_forces + self.node_mass[:, None] * self.gravity[None])
+        energy -= float(np.sum(fext * state.x))
+        grad -= fext.ravel()
+        # point-to-point fibre muscles
+        Kspring = None
+        segs, T, dT, pot = [], [], [], []
+        for fm in self.fibre_muscles.values():
+            a = act[fm.name]
+            if a == 0.0 and not isinstance(fm.law, PeckLaw):
+                continue
+            d = state.x[fm.segments[:, 1]] - state.x[fm.segments[:, 0]]
+            ln = np.linalg.norm(d, axis=1)
+            t, dt, pe = fm.law.force(ln, np.full(len(ln), a))
+            s = fm.max_force * fm.weights
+            segs.append(fm.segments)
+            T.append(t * s)
+            dT.append(dt * s)
+            pot.append(pe * s)
+        if segs:
+            seg = np.vstack(segs)
+            Tn, dTn = np.concatenate(T), np.concatenate(dT)
+            energy += float(np.concatenate(pot).sum())
+            d = state.x[seg[:, 1]] - state.x[seg[:, 0]]
+            ln = np.linalg.norm(d, axis=1)
+            u = d / ln[:, None]
+            g = Tn[:, None] * u
+            gflat = np.zeros((nn, 3))
+            np.add.at(gflat, seg[:, 1], g)
+            np.add.at(gflat, seg[:, 0], -g)
+            grad += gflat.ravel()
+            if need_tangent:
+                k = dTn[:, None, None] * np.einsum("si,sj->sij", u, u) + (Tn / ln)[:, None, None] * (
+                    np.eye(3)[None] - np.einsum("si,sj->sij", u, u))
+                dofs = np.concatenate([3 * seg[:, :1] + np.arange(3), 3 * seg[:, 1:] + np.arange(3)], axis=1)
+                kk = np.zeros((len(seg), 6, 6))
+                kk[:, :3, :3] = k
+                kk[:, 3:, 3:] = k
+                kk[:, :3, 3:] = -k
+                kk[:, 3:, :3] = -k
+                r = np.repeat(dofs, 6, axis=1).ravel()
+                c = np.tile(dofs, (1, 6)).ravel()
+                Kspring = sp.csr_matrix((kk.ravel(), (r, c)), shape=(3 * nn, 3 * nn))
+        P = self.velocity_map(state)
+        fd, offs, ndof = self.layout()
+        simple = self._selection_only()
+        if simple:
+            force = np.zeros(ndof)
+            force[:len(fd)] = -grad[fd]
+        else:
+            force = -(P.T @ grad)
+        Mfe = self._fe_mass(P, simple)
+        Mr = Mfe
+        mrows: list[np.ndarray] = []
+        mcols: list[np.ndarray] = []
+        mvals: list[np.ndarray] = []
+        K = Kfe = None
+        if need_tangent and Kfull is not None:
+            Kfe = self._reduce(Kfull, state)
+            K = Kfe if Kspring is None else (Kfe + P.T @ Kspring @ P).tocsr()
+        # rigid bodies: gravity, attachment geometric stiffness, inertia
+        extra_rows: list[np.ndarray] = []
+        extra_cols: list[np.ndarray] = []
+        extra_vals: list[np.ndarray] = []
+        gnode = grad.reshape(nn, 3)
+        for i, bdy in enumerate(self.bodies):
+            o = offs[i]
+            if o < 0:
+                continue
+            fg = load_scale * bdy.mass * self.gravity
+            force[o:o + 3] += fg
+            energy -= float(fg @ state.body_p[i])
+            Iw = state.body_R[i] @ bdy.inertia @ state.body_R[i].T
+            blkm = np.zeros((6, 6))
+            blkm[:3, :3] = bdy.mass * np.eye(3)
+            blkm[3:, 3:] = Iw
+            rr, cc = np.meshgrid(np.arange(o, o + 6), np.arange(o, o + 6), indexing="ij")
+            mrows.append(rr.ravel())
+            mcols.append(cc.ravel())
+            mvals.append(blkm.ravel())
+            if need_tangent:
+                att = np.flatnonzero(self._attached == i)
+                if len(att):
+                    f = -gnode[att]
+                    dd = state.x[att] - state.body_p[i]
+                    H = (-0.5 * (np.einsum("ki,kj->ij", f, dd) + np.einsum("ki,kj->ij", dd, f))
+                         + np.sum(f * dd) * np.eye(3))
+                    rr, cc = np.meshgrid(np.arange(o + 3, o + 6), np.arange(o + 3, o + 6), indexing="ij")
+                    extra_rows.append(rr.ravel())
+                    extra_cols.append(cc.ravel())
+                    extra_vals.append(H.ravel())
+        # axial muscles between points
+        for am in self.axial_muscles.values():
+            a = act[am.name]
+            xa, xb = self.point_position(am.origin, state), self.point_position(am.insertion, state)
+            d = xb - xa
+            ln = float(np.linalg.norm(d))
+            u = d / ln
+            t, dt, pe = am.law.force(np.array([ln]), np.array([a]))
+            energy += float(pe[0])
+            Ja = self.point_jacobian(am.origin, state, P)
+            Jb = self.point_jacobian(am.insertion, state, P)
+            Jd = Jb - Ja
+            force -= float(t[0]) * (u @ Jd)
+            if need_tangent:
+                k = float(dt[0]) * np.outer(u, u) + float(t[0]) / ln * (np.eye(3) - np.outer(u, u))
+                nz = np.flatnonzero(np.abs(Jd).sum(axis=0))
+                Ks = Jd[:, nz].T @ k @ Jd[:, nz]
+                rr, cc = np.meshgrid(nz, nz, indexing="ij")
+                extra_rows.append(rr.ravel())
+                extra_cols.append(cc.ravel())
+                extra_vals.append(Ks.ravel())
+        if need_tangent and K is not None and extra_rows:
+            K = (K + sp.csr_matrix((np.concatenate(extra_vals), (np.concatenate(extra_rows),
+                                                                 np.concatenate(extra_cols))), shape=(ndof, ndof))).tocsr()
+        if mrows:
+            Mr = Mr + sp.csr_matrix((np.concatenate(mvals), (np.concatenate(mrows), np.concatenate(mcols))),
+                                    shape=(ndof, ndof))
+        return ForceEvaluation(energy, np.asarray(force).ravel(), K, Kfe, sp.csr_matrix(Mr), P, Mfe)
+
+    def _selection_only(self) -> bool:
+        """True when P only selects free node dofs (no node attached to a moving body)."""
+        fd, offs, ndof = self.layout()
+        moving = np.flatnonzero(self._attached >= 0)
+        return not (len(moving) and (offs[self._attached[moving]] >= 0).any())
+
+    def _fe_mass(self, P: sp.csr_matrix, simple: bool) -> sp.csr_matrix:
+        fd, offs, ndof = self.layout()
+        if simple:
+            cache = getattr(self, "_mass_cache", None)
+            if cache is None or cache[0] is not self._layout_cache:
+                d = np.zeros(ndof)
+                d[:len(fd)] = np.repeat(self.node_mass, 3)[fd]
+                cache = (self._layout_cache, sp.diags(d).tocsr())
+                self._mass_cache = cache
+            return cache[1]
+        return (P.T @ sp.diags(np.repeat(self.node_mass, 3)) @ P).tocsr()
+
+    def _reduce(self, Kfull: sp.csr_matrix, state: State) -> sp.csr_matrix:
+        """P^T K P: a precomputed gather of the CSR data for the free dofs, plus, for nodes attached to
+        moving bodies, the coupling through the attached part A of P = S + A (few columns)."""
+        fd, offs, ndof = self.layout()
+        base = self._gather_free(Kfull)
+        if self._selection_only():
+            return base
+        Pa = self.attachment_map(state)
+        assert Pa is not None
+        KA = (Kfull @ Pa).tocsr()  # (3n, ndof), non-zero only in body columns
+        S = sp.csr_matrix((np.ones(len(fd)), (np.arange(len(fd)), fd)), shape=(ndof, 3 * self.n_nodes))
+        C = S @ KA
+        return (base + C + C.T + Pa.T @ KA).tocsr()
+
+    def _gather_free(self, Kfull: sp.csr_matrix) -> sp.csr_matrix:
+        fd, offs, ndof = self.layout()
+        key = "reduce"
+        cache = getattr(self, "_reduce_cache", None)
+        if cache is None or cache[0] is not self._layout_cache or cache[1] != key:
+            A = self.assembler
+            nd = 3 * self.n_nodes
+            red = np.full(nd, -1)
+            red[fd] = np.arange(len(fd))
+            rows = np.repeat(np.arange(nd), np.diff(A.indptr))
+            keep = (red[rows] >= 0) & (red[A.indices] >= 0)
+            sel = np.flatnonzero(keep)
+            rr, cc = red[rows[sel]], red[A.indices[sel]]
+            indptr = np.searchsorted(rr, np.arange(ndof + 1)).astype(np.int32)
+            cache = (self._layout_cache, key, sel, cc.astype(np.int32), indptr)
+            self._reduce_cache = cache
+        _, _, sel, cc, indptr = cache
+        return sp.csr_matrix((Kfull.data[sel], cc, indptr), shape=(ndof, ndof))
+
+    def velocity_forces(self, state: State) -> tuple[np.ndarray, sp.csr_matrix]:
+        """Gyroscopic forces (ndof,) N (explicit) and the linear damping matrix Dv (ndof, ndof) of the
+        bodies' own damping and the axial muscles' damping (force = -Dv u, taken implicitly)."""
+        fd, offs, ndof = self.layout()
+        f = np.zeros(ndof)
+        rows: list[np.ndarray] = []
+        cols: list[np.ndarray] = []
+        vals: list[np.ndarray] = []
+        for i, b in enumerate(self.bodies):
+            o = offs[i]
+            if o < 0:
+                continue
+            w = state.body_v[i, 3:]
+            Iw = state.body_R[i] @ b.inertia @ state.body_R[i].T
+            f[o + 3:o + 6] -= np.cross(w, Iw @ w)
+            if b.damping[0] or b.damping[1]:
+                rows.append(np.arange(o, o + 6))
+                cols.append(np.arange(o, o + 6))
+                vals.append(np.repeat([float(b.damping[0]), float(b.damping[1])], 3))
+        P = None
+        for am in self.axial_muscles.values():
+            if am.law.damping == 0.0:
+                continue
+            P = self.velocity_map(state) if P is None else P
+            xa, xb = self.point_position(am.origin, state), self.point_position(am.insertion, state)
+            e = (xb - xa) / np.linalg.norm(xb - xa)
+            Jd = self.point_jacobian(am.insertion, state, P) - self.point_jacobian(am.origin, state, P)
+            v = e @ Jd
+            nz = np.flatnonzero(v)
+            rr, cc = np.meshgrid(nz, nz, indexing="ij")
+            rows.append(rr.ravel())
+            cols.append(cc.ravel())
+            vals.append((am.law.damping * np.outer(v[nz], v[nz])).ravel())
+        if rows:
+            Dv = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(ndof, ndof))
+        else:
+            Dv = sp.csr_matrix((ndof, ndof))
+        return f, Dv
+
+    def check_inversion(self, state: State) -> None:
+        """Raises InvertedElementError if any element has a non-positive Jacobian at ``state``."""
+        for b in self.assembler.blocks:
+            F = self.assembler.deformation_gradients(b, state.x)
+            bad = (np.linalg.det(F) <= 0).any(axis=1)
+            if bad.any():
+                raise InvertedElementError(b.elements[bad])
+
+
+def natural_coordinates(cell_type: str, Xe: np.ndarray, p: np.ndarray, iters: int = 30) -> np.ndarray | None:
+    """Natural coordinates (3,) of world point p in an element with nodes Xe (k, 3) (damped Newton)."""
+    if cell_type not in CELL_TYPES:
+        raise InputError(f"unknown element type {cell_type!r}", "cell_type")
+    s = CENTRES[cell_type].copy()
+    N, dN = shape_functions(cell_type, s[None])
+    r = N[0] @ Xe - p
+    for _ in range(iters):
+        J = Xe.T @ dN[0]
+        try:
+            ds = np.linalg.solve(J, -r)
+        except np.linalg.LinAlgError:
+            return None
+        step = 1.0
+        for _ in range(20):
+            sn = s + step * ds
+            N, dNn = shape_functions(cell_type, sn[None])
+            rn = N[0] @ Xe - p
+            if np.linalg.norm(rn) < np.linalg.norm(r) or step < 1e-4:
+                break
+            step *= 0.5
+        s, r, dN = sn, rn, dNn
+        if np.linalg.norm(r) < 1e-13 * max(1.0, float(np.abs(Xe).max())):
+            break
+    return s

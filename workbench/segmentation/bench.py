@@ -1,0 +1,92 @@
+"""``workbench bench segmentation``: iteration rate and time to convergence of the engine.
+
+Default case (issue 3): 2502 vertices, 300 clusters, L = 50, +-5 search on a 256 x 256 x 200 volume
+(synthetic blob pair at 0.94 mm). ``--cohort DIR`` measures a cohort pair instead. Prints medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+
+def _case(args: argparse.Namespace) -> tuple[Any, Any, Any]:
+    from workbench.segmentation.source import SourceModel
+
+    if args.cohort:
+        from workbench.imaging.io import read_surface, read_volume
+        from workbench.imaging.phantom import load_cohort
+
+        entries = load_cohort(args.cohort)
+        s, t = entries[0], entries[1]
+        v, f = read_surface(s.surface)
+        src = SourceModel(read_volume(s.image), np.asarray(v), np.asarray(f), n_vertices=2502)
+        return src, read_volume(t.image), f"cohort {s.id} -> {t.id}"
+    from workbench.segmentation.synthetic import blob_pair
+
+    a, b = blob_pair(0, size="bench")
+    return SourceModel(a.image, a.vertices, a.faces), b.image, "synthetic blob pair 256x256x200"
+
+
+def main(argv: list[str] | None = None) -> int:
+    from workbench.segmentation.engine import SegmentationModel
+    from workbench.segmentation.params import EngineParams
+
+    p = argparse.ArgumentParser(prog="workbench bench segmentation", description=__doc__)
+    p.add_argument("--cohort", help="use the first two subjects of this cohort instead of the synthetic pair")
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--iterations", type=int, default=60, help="iterations per rate measurement")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON too")
+    args = p.parse_args(argv)
+    out = sys.stdout
+    t0 = time.perf_counter()
+    src, target, name = _case(args)
+    out.write(f"case: {name}; target {target.shape} voxels, {src.vertices.shape[0]} vertices "
+              f"(prepared in {time.perf_counter() - t0:.1f} s)\n")
+    params = EngineParams()
+    rates: list[float] = []
+    conv: list[float] = []
+    setup: list[float] = []
+    iters: list[int] = []
+    for _ in range(args.repeats):
+        t1 = time.perf_counter()
+        model = SegmentationModel(src, target, params)
+        model._feature("target")
+        model._reference_profiles()
+        model.set_mode("deform")
+        setup.append(time.perf_counter() - t1)
+        model.step(2)
+        t2 = time.perf_counter()
+        model.step(args.iterations)
+        rates.append(args.iterations / (time.perf_counter() - t2))
+        m2 = SegmentationModel(src, target, params)
+        t3 = time.perf_counter()
+        n = m2.auto_register()
+        conv.append(time.perf_counter() - t3)
+        iters.append(n)
+    fig = {
+        "iterations_per_second_median": float(np.median(rates)),
+        "iterations_per_second_all": [round(r, 1) for r in rates],
+        "auto_registration_seconds_median": float(np.median(conv)),
+        "auto_registration_iterations_median": float(np.median(iters)),
+        "setup_seconds_median": float(np.median(setup)),
+        "clusters": params.clusters, "profile_length": params.profile_length, "search_range": params.search_range,
+    }
+    out.write(f"deformation mode, {params.clusters} clusters, L = {params.profile_length}, "
+              f"+-{params.search_range}: median {fig['iterations_per_second_median']:.1f} iterations/s "
+              f"(runs: {fig['iterations_per_second_all']})\n")
+    out.write(f"automatic registration (init + deformation to convergence, features included): median "
+              f"{fig['auto_registration_seconds_median']:.2f} s, {fig['auto_registration_iterations_median']:.0f} "
+              f"iterations; feature/cluster setup {fig['setup_seconds_median']:.2f} s\n")
+    if args.json:
+        out.write(json.dumps(fig) + "\n")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

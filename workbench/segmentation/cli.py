@@ -1,0 +1,165 @@
+"""``workbench segment`` and ``workbench protocol segmentation``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+from workbench.errors import InputError
+from workbench.segmentation.params import EngineParams
+
+
+def _add_engine_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("engine parameters (defaults in brackets)")
+    d = EngineParams()
+    for f in fields(EngineParams):
+        default = getattr(d, f.name)
+        kind: Any = type(default) if default is not None else float
+        g.add_argument(f"--{f.name.replace('_', '-')}", dest=f"engine_{f.name}", type=kind, default=None,
+                       help=f"[{default}]")
+
+
+def _engine_from_args(args: argparse.Namespace) -> EngineParams:
+    vals = {f.name: getattr(args, f"engine_{f.name}") for f in fields(EngineParams)
+            if getattr(args, f"engine_{f.name}") is not None}
+    return EngineParams(**vals)
+
+
+def _read_clicks(path: str) -> list[dict[str, Any]]:
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(f"cannot read clicks: {exc}", p) from exc
+    items = doc.get("clicks", doc) if isinstance(doc, dict) else doc
+    if not isinstance(items, list):
+        raise InputError('clicks file must hold a list of [x, y, z] or {"point": [x, y, z], "stiffness": k}', p)
+    out = []
+    for i, c in enumerate(items):
+        if isinstance(c, dict):
+            point, k = c.get("point"), c.get("stiffness")
+        else:
+            point, k = c, None
+        if not (isinstance(point, list) and len(point) == 3):
+            raise InputError(f"click {i} is not a point [x, y, z] in mm", p)
+        out.append({"point": [float(t) for t in point], "stiffness": k})
+    return out
+
+
+def cmd_segment(args: argparse.Namespace) -> int:
+    from workbench.imaging.io import read_surface, read_volume, write_surface, write_volume
+    from workbench.segmentation import metrics as M
+    from workbench.segmentation.engine import SegmentationModel
+    from workbench.segmentation.source import SourceModel
+
+    params = _engine_from_args(args)
+    clicks = _read_clicks(args.clicks) if args.clicks else []
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    source = SourceModel.from_files(args.source_image, args.source_surface, n_vertices=args.n_vertices)
+    target = read_volume(args.target)
+    inputs = {**source.origin, "target": {"path": str(Path(args.target).resolve())}}
+    model = SegmentationModel(source, target, params, inputs=inputs)
+    t_load = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    model.auto_register(init_iterations=args.init_iterations, deform_iterations=args.deform_iterations)
+    t_auto = time.perf_counter() - t1
+    for c in clicks:
+        model.add_spring(c["point"], c["stiffness"])
+    if clicks:
+        model.converge(max_iterations=args.click_iterations)
+    out.mkdir(parents=True, exist_ok=True)
+    surf = out / f"surface.{args.surface_format}"
+    write_surface(model.vertices, model.faces, surf)
+    labels = M.rasterize(model.vertices, model.faces, target)
+    write_volume(labels, out / "labels.nii.gz")
+    model.save_session(out / "session.json")
+    print(f"loaded in {t_load:.1f} s; automatic registration {model.iteration} iterations in {t_auto:.2f} s; "
+          f"{len(clicks)} click(s)")
+    print(f"wrote {surf}, {out / 'labels.nii.gz'}, {out / 'session.json'}")
+    if args.ground_truth:
+        gt = Path(args.ground_truth)
+        name = gt.name.lower()
+        if name.endswith((".stl", ".ply", ".obj")):
+            gv, gf = read_surface(gt)
+            gt_labels = M.rasterize(gv, gf, target)
+            mhd = M.mhd(model.vertices, gv, model.faces, gf)
+        else:
+            gt_labels = read_volume(gt)
+            if gt_labels.shape != target.shape:
+                raise InputError(f"ground-truth label map shape {gt_labels.shape} differs from the target's "
+                                 f"{target.shape}", gt)
+            import numpy as np
+            from skimage.measure import marching_cubes
+
+            mask = (np.asarray(gt_labels.data) > 0).astype(np.float32)
+            verts, faces, _, _ = marching_cubes(np.pad(mask, 1), 0.5)
+            gv = gt_labels.voxel_to_world(verts - 1.0)
+            gf = faces[:, ::-1].astype(np.int64)
+            mhd = M.mhd(model.vertices, gv, model.faces, gf)
+        d = M.dice(labels, gt_labels)
+        print(f"Dice {100 * d:.2f} %  MHD {mhd:.3f} mm")
+    return 0
+
+
+def cmd_protocol(args: argparse.Namespace) -> int:
+    from workbench.segmentation.protocol import run_protocol
+
+    res = run_protocol(args.cohort, args.out, workers=args.workers, quick=args.quick, sweep=not args.no_sweep,
+                       budget=args.budget, figures_dir=args.figures)
+    print(f"{res['runs']} runs ({res['failed']} failed) in {res['wall_seconds']:.0f} s; tables in {res['out']}")
+    print(f"{'group':<8} {'runs':>4}  {'Dice before (%)':>16}  {'MHD before (mm)':>16}  {'Dice after (%)':>15}  "
+          f"{'MHD after (mm)':>15}  clicks")
+    for r in res["summary"]:
+        print(f"{r['group']:<8} {r['runs']:>4}  {r['before_dice_mean']:7.2f} +- {r['before_dice_sd']:4.2f}  "
+              f"{r['before_mhd_mean']:7.2f} +- {r['before_mhd_sd']:4.2f}  {r['after_dice_mean']:6.2f} +- "
+              f"{r['after_dice_sd']:4.2f}  {r['after_mhd_mean']:6.2f} +- {r['after_mhd_sd']:4.2f}  "
+              f"{r['clicks_mean']:.1f}")
+    for p in res["figures"]:
+        print(f"figure: {p}")
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser("segment", help="deform a source surface onto a target image (headless)")
+    p.add_argument("--source-image", required=True, help="source volume (NIfTI, DICOM folder, NRRD, MHA)")
+    p.add_argument("--source-surface", required=True, help="source surface (STL, PLY, OBJ), mm")
+    p.add_argument("--target", required=True, help="target volume")
+    p.add_argument("--out", required=True, help="output folder (surface, labels.nii.gz, session.json)")
+    p.add_argument("--clicks", help="JSON list of boundary points [x, y, z] mm applied as springs after registration")
+    p.add_argument("--ground-truth", help="label map or surface of the target, to print Dice and MHD")
+    p.add_argument("--n-vertices", type=int, default=2502, help="remesh the source surface to this many vertices")
+    p.add_argument("--init-iterations", type=int, default=150)
+    p.add_argument("--deform-iterations", type=int, default=None, help="[max-iterations]")
+    p.add_argument("--click-iterations", type=int, default=100)
+    p.add_argument("--surface-format", choices=["ply", "stl", "obj"], default="ply")
+    _add_engine_args(p)
+    p.set_defaults(func=cmd_segment)
+
+    p = subparsers.add_parser("protocol", help="evaluation protocols on a cohort")
+    sub = p.add_subparsers(dest="protocol", metavar="NAME", required=True)
+    q = sub.add_parser("segmentation", help="thesis 3.2 study: within-group pairs, oracle clicks, sensitivity sweep")
+    q.add_argument("--cohort", required=True, help="cohort folder with cohort.json")
+    q.add_argument("--out", default="protocol-segmentation", help="output folder for tables and figures")
+    q.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    q.add_argument("--quick", action="store_true", help="3 subjects per group and a short sweep")
+    q.add_argument("--no-sweep", action="store_true", help="skip the sensitivity sweep")
+    q.add_argument("--budget", type=int, default=10, help="oracle click budget per run")
+    q.add_argument("--figures", default=None, help="folder for the PNG figures (default: --out)")
+    q.set_defaults(func=cmd_protocol)
+
+
+def main(argv: list[str] | None = None) -> int:  # pragma: no cover - convenience
+    parser = argparse.ArgumentParser(prog="workbench")
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

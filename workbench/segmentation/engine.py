@@ -1,0 +1,500 @@
+"""The headless segmentation model: shape-matching-regularised deformation of a source surface onto a
+target image (thesis Section 3.2), driven by recorded commands.
+
+One iteration (pair-and-smooth):
+
+1. external step: each vertex moves ``alpha_e`` times the best profile shift along its normal
+   (``y = x + f_e``), click springs and the drag spring pull their current nearest vertices
+   (``y_v += k (p - x_v)``);
+2. regularisation: per cluster the least-squares proper-rotation fit of the reference ``x_r`` onto ``y``,
+   goal ``g`` = mean of the fitted positions over the vertex's clusters; ``x <- y + alpha_i (g - y)``;
+3. optional plastic reference update ``x_r <- x_r + plastic (x - x_r)`` (deformation mode).
+
+Initialisation mode uses one cluster holding every vertex, so the motion is rigid (6 DOF).
+All arithmetic is single-threaded numpy/numba in a fixed order, so replays are bit for bit.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar, Literal, get_type_hints
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, create_model
+
+from workbench.errors import CommandError, InputError
+from workbench.imaging.volume import Volume
+from workbench.segmentation import profiles as pr
+from workbench.segmentation.clusters import Clusters, build_clusters, fit_goals, single_cluster
+from workbench.segmentation.params import EngineParams
+from workbench.segmentation.source import SourceModel
+from workbench.sessions.checksums import array_sha256, volume_sha256
+from workbench.sessions.commands import CommandModel, CommandSpec, NoArgs
+from workbench.types import FloatArray
+
+log = logging.getLogger(__name__)
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Spring:
+    """A click spring: a world point (3,) mm pulling the surface vertex nearest to it (re-chosen every
+    iteration; ``vertex`` is the latest choice) with ``stiffness`` (fraction of the gap per iteration)."""
+
+    id: int
+    point: tuple[float, float, float]
+    vertex: int
+    stiffness: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"id": self.id, "point": list(self.point), "vertex": self.vertex, "stiffness": self.stiffness}
+
+
+@dataclass(frozen=True)
+class Drag:
+    point: tuple[float, float, float]
+    vertex: int
+
+
+# --- command argument models -----------------------------------------------------------------------------
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=False)
+
+
+class SetModeArgs(_Strict):
+    mode: Literal["init", "deform"]
+    clusters: int | None = Field(default=None, ge=1)
+
+
+class AddSpringArgs(_Strict):
+    point: tuple[float, float, float]
+    stiffness: float | None = Field(default=None, gt=0, le=1)
+
+
+class SpringIdArgs(_Strict):
+    id: int
+
+
+class MoveSpringArgs(_Strict):
+    id: int
+    point: tuple[float, float, float]
+
+
+class SetDragArgs(_Strict):
+    point: tuple[float, float, float] | None
+    anchor: tuple[float, float, float] | None = None
+
+
+class RunArgs(_Strict):
+    iterations: int = Field(ge=1, le=1_000_000)
+
+
+class ConvergeArgs(_Strict):
+    max_iterations: int | None = Field(default=None, ge=1, le=1_000_000)
+    tolerance_mm: float | None = Field(default=None, gt=0)
+
+
+def _param_fields() -> dict[str, Any]:
+    hints = get_type_hints(EngineParams)
+    return {f.name: (hints[f.name] | None, None) for f in fields(EngineParams)}
+
+
+SetParamsArgs = create_model("SetParamsArgs", __base__=_Strict, **_param_fields())  # type: ignore[call-overload]
+
+
+@dataclass(frozen=True)
+class _State:
+    x: FloatArray
+    xr: FloatArray
+    mode: str
+    params: EngineParams
+    springs: tuple[Spring, ...]
+    next_spring_id: int
+    drag: Drag | None
+
+
+class SegmentationModel(CommandModel):
+    """A source surface deforming onto ``target``; see the module docstring and CONTRACTS.md.
+
+    Parameters
+    ----------
+    source: the :class:`SourceModel` (image + remeshed surface).
+    target: the target :class:`Volume`.
+    params: :class:`EngineParams`.
+    inputs: optional session input descriptions by role ("source_image", "source_surface", "target"):
+        dicts with "path" or "generator" (see :mod:`workbench.sessions.format`).
+    """
+
+    SESSION_KIND: ClassVar[str] = "segmentation"
+    COMMANDS: ClassVar[dict[str, CommandSpec]] = {
+        "set_mode": CommandSpec("set_mode", SetModeArgs, "_cmd_set_mode"),
+        "set_params": CommandSpec("set_params", SetParamsArgs, "_cmd_set_params", exclude_unset=True),
+        "add_spring": CommandSpec("add_spring", AddSpringArgs, "_cmd_add_spring"),
+        "remove_spring": CommandSpec("remove_spring", SpringIdArgs, "_cmd_remove_spring"),
+        "move_spring": CommandSpec("move_spring", MoveSpringArgs, "_cmd_move_spring"),
+        "clear_springs": CommandSpec("clear_springs", NoArgs, "_cmd_clear_springs"),
+        "set_drag": CommandSpec("set_drag", SetDragArgs, "_cmd_set_drag", coalesce=True),
+        "run": CommandSpec("run", RunArgs, "_cmd_run"),
+        "converge": CommandSpec("converge", ConvergeArgs, "_cmd_converge"),
+    }
+
+    def __init__(self, source: SourceModel, target: Volume, params: EngineParams | None = None,
+                 inputs: dict[str, dict[str, Any]] | None = None) -> None:
+        if not isinstance(source, SourceModel):
+            raise InputError("source must be a SourceModel", "source")
+        if not isinstance(target, Volume):
+            raise InputError("target must be a Volume", "target")
+        self.source = source
+        self.target = target
+        self.params = params or EngineParams()
+        self._inputs_desc = dict(inputs or source.origin or {})
+        self._target_sha = volume_sha256(target)
+        self._rest = source.vertices.copy()
+        self._faces = source.faces.copy()
+        self._incidence = pr.vertex_face_matrix(self._rest.shape[0], self._faces)
+        self._x = self._rest.copy()
+        self._xr = self._rest.copy()
+        self._mode = "init"
+        self._springs: dict[int, Spring] = {}
+        self._next_spring_id = 1
+        self._drag: Drag | None = None
+        self._iteration = 0
+        self.history: list[dict[str, Any]] = []
+        self._features: dict[tuple[str, str, float], pr.FeatureVolume] = {}
+        self._refcache: dict[tuple[Any, ...], tuple[FloatArray, np.ndarray]] = {}
+        self._clustercache: dict[tuple[Any, ...], Clusters] = {}
+        self._last_scores: FloatArray | None = None
+        self._init_commands()
+        self._check_params(self.params)
+        self._initial_params = self.params
+
+    # --- read-only views ----------------------------------------------------------------------------------
+    @property
+    def vertices(self) -> FloatArray:
+        """(n, 3) float64 mm, current surface (a copy)."""
+        return self._x.copy()
+
+    @property
+    def reference(self) -> FloatArray:
+        """(n, 3) float64 mm, current shape-matching reference (a copy)."""
+        return self._xr.copy()
+
+    @property
+    def faces(self) -> np.ndarray:
+        return self._faces.copy()
+
+    @property
+    def iteration(self) -> int:
+        return self._iteration
+
+    @property
+    def mode(self) -> str:
+        return self._mode
+
+    @property
+    def springs(self) -> list[Spring]:
+        return [self._springs[k] for k in sorted(self._springs)]
+
+    @property
+    def drag(self) -> Drag | None:
+        return self._drag
+
+    @property
+    def n_clusters(self) -> int:
+        return 1 if self._mode == "init" else min(self.params.clusters, self._rest.shape[0])
+
+    def clusters(self) -> Clusters:
+        """The cluster structure of the current mode (built on the source surface, cached)."""
+        if self._mode == "init":
+            key: tuple[Any, ...] = ("init",)
+        else:
+            key = ("deform", self.params.clusters, self.params.radius_mm)
+        c = self._clustercache.get(key)
+        if c is None:
+            c = (single_cluster(self._rest.shape[0]) if self._mode == "init"
+                 else build_clusters(self._rest, self._faces, self.params.clusters, self.params.radius_mm))
+            self._clustercache[key] = c
+        return c
+
+    # --- derived data ---------------------------------------------------------------------------------------
+    def _spacing(self, p: EngineParams | None = None) -> float:
+        p = p or self.params
+        return float(p.profile_spacing_mm or np.min(self.target.spacing))
+
+    def _feature(self, which: str, p: EngineParams | None = None) -> pr.FeatureVolume:
+        p = p or self.params
+        key = (which, p.feature, p.blur_sigma_mm)
+        f = self._features.get(key)
+        if f is None:
+            img = self.source.image if which == "source" else self.target
+            f = pr.feature_volume(img, p.feature, p.blur_sigma_mm)
+            self._features[key] = f
+        return f
+
+    def _reference_profiles(self) -> tuple[FloatArray, np.ndarray]:
+        p = self.params
+        key = (p.feature, p.blur_sigma_mm, p.profile_length, self._spacing())
+        r = self._refcache.get(key)
+        if r is None:
+            nrm = pr.vertex_normals(self._rest, self._faces, self._incidence)
+            off = pr.profile_offsets(p.profile_length, self._spacing())
+            prof, valid = pr.sample_profiles(self._feature("source"), self._rest, nrm, off)
+            r = (prof, np.asarray(valid.all(axis=1)))
+            self._refcache[key] = r
+        return r
+
+    def _similarity(self, p: EngineParams) -> Any:
+        from workbench.registry import registry
+
+        try:
+            found = registry().plugins("similarity_measures")
+        except Exception:  # registry problems never stop the engine's built-in path
+            found = {}
+        if p.similarity in found:
+            return found[p.similarity].score
+        if p.similarity == "ncc":
+            return pr.ncc_scores
+        raise InputError(f"no similarity measure named {p.similarity!r}; available: "
+                         f"{', '.join(sorted(set(found) | {'ncc'}))}", "similarity")
+
+    def _check_params(self, p: EngineParams) -> None:
+        self._similarity(p)
+        if p.profile_spacing_mm is None and not np.min(self.target.spacing) > 0:
+            raise InputError("target spacing must be positive", "target")
+
+    # --- the iteration ----------------------------------------------------------------------------------------
+    def external_targets(self) -> tuple[FloatArray, np.ndarray, FloatArray]:
+        """Best profile shift per vertex at the current positions.
+
+        Returns displacement (n, 3) mm (zero where no shift is accepted), accepted (n,) bool, and the
+        similarity scores (n, 2 s + 1).
+        """
+        p = self.params
+        h = self._spacing()
+        s = p.search_range
+        x = self._x
+        nrm = pr.vertex_normals(x, self._faces, self._incidence)
+        off = pr.profile_offsets(p.profile_length, h, pad=s)
+        prof, valid = pr.sample_profiles(self._feature("target"), x, nrm, off)
+        wins = pr.windows(prof, p.profile_length)
+        wvalid = np.asarray(pr.windows(valid, p.profile_length).all(axis=2))
+        ref, ref_ok = self._reference_profiles()
+        scores = np.asarray(self._similarity(p)(ref, wins), dtype=np.float64)
+        best, ok = pr.best_shifts(scores, wvalid, p.min_similarity)
+        ok &= ref_ok
+        if p.min_gain > 0:
+            rows = np.arange(best.shape[0])
+            at_zero = np.where(wvalid[:, s] & np.isfinite(scores[:, s]), scores[:, s], -np.inf)
+            ok &= (best == s) | (scores[rows, best] - at_zero >= p.min_gain)
+        shift = np.where(ok, (best - s) * h, 0.0)
+        return shift[:, None] * nrm, ok, scores
+
+    def _nearest_vertex(self, point: np.ndarray) -> int:
+        d = self._x - point
+        return int(np.argmin(np.einsum("ij,ij->i", d, d)))
+
+    def step(self, n: int = 1) -> None:
+        """Runs ``n`` iterations (not a recorded command: the live loop calls it; use ``run`` to record)."""
+        for _ in range(int(n)):
+            self._iterate()
+
+    def _iterate(self) -> None:
+        p = self.params
+        x = self._x
+        disp, ok, _ = self.external_targets()
+        weights = None
+        pulls: list[tuple[int, np.ndarray, float, float]] = []
+        if self._springs:
+            fade = np.ones(x.shape[0])
+            for sid in sorted(self._springs):
+                s = self._springs[sid]
+                pt = np.asarray(s.point)
+                v = self._nearest_vertex(pt)
+                if v != s.vertex:
+                    self._springs[sid] = Spring(s.id, s.point, v, s.stiffness)
+                pulls.append((v, pt, s.stiffness, p.spring_weight))
+                if p.spring_radius_mm > 0:
+                    r = np.linalg.norm(x - x[v], axis=1) / p.spring_radius_mm
+                    fade = np.minimum(fade, np.minimum(r, 1.0) ** 2)
+            disp = disp * fade[:, None]
+        y = x + p.alpha_e * disp
+        if self._drag is not None:
+            # the dragged vertex weighs as much as the rest of the surface: the fit follows the cursor
+            pulls.append((self._drag.vertex, np.asarray(self._drag.point), p.drag_stiffness, float(x.shape[0])))
+        if pulls:
+            weights = np.ones(x.shape[0])
+            for v, pt, k, w in pulls:
+                y[v] += k * (pt - x[v])
+                weights[v] = max(weights[v], w)
+        scaling = self._mode == "init" and p.init_transform == "similarity"
+        goals, _, _ = fit_goals(self.clusters(), y, self._xr, weights, scaling=scaling)
+        if self._mode == "deform" and p.global_blend > 0:
+            whole = self._clustercache.setdefault(("init",), single_cluster(x.shape[0]))
+            g_all, _, _ = fit_goals(whole, y, self._xr, weights, scaling=p.init_transform == "similarity")
+            goals = (1.0 - p.global_blend) * goals + p.global_blend * g_all
+        alpha_i = 1.0 if self._mode == "init" else p.alpha_i
+        new = y + alpha_i * (goals - y)
+        if self._mode == "deform" and p.plastic > 0:
+            self._xr = self._xr + p.plastic * (new - self._xr)
+        step = np.linalg.norm(new - x, axis=1)
+        self._x = new
+        self._iteration += 1
+        self.history.append({
+            "iteration": self._iteration, "mode": self._mode,
+            "mean_displacement": float(step.mean()), "max_displacement": float(step.max()),
+            "matched_fraction": float(ok.mean()),
+        })
+        if len(self.history) > 20000:
+            del self.history[:10000]
+
+    def advance_to(self, iteration: int) -> None:
+        if iteration < self._iteration:
+            raise CommandError(f"cannot go back from iteration {self._iteration} to {iteration}")
+        self.step(iteration - self._iteration)
+
+    def _converge(self, max_iterations: int, tolerance: float, window: int = 5) -> int:
+        start = self._iteration
+        recent: list[float] = []
+        for _ in range(max_iterations):
+            before = self._x
+            self._iterate()
+            recent.append(float(np.linalg.norm(self._x - before, axis=1).mean()))
+            if len(recent) >= window and max(recent[-window:]) < tolerance:
+                break
+        return self._iteration - start
+
+    # --- state for undo and sessions -----------------------------------------------------------------------
+    def _snapshot(self) -> _State:
+        return _State(self._x.copy(), self._xr.copy(), self._mode, self.params,
+                      tuple(self.springs), self._next_spring_id, self._drag)
+
+    def _restore(self, s: _State) -> None:
+        self._x = s.x.copy()
+        self._xr = s.xr.copy()
+        self._mode = s.mode
+        self.params = s.params
+        self._springs = {sp.id: sp for sp in s.springs}
+        self._next_spring_id = s.next_spring_id
+        self._drag = s.drag
+
+    def state_sha256(self) -> str:
+        cfg = json.dumps({
+            "mode": self._mode, "params": self.params.to_dict(),
+            "springs": [s.to_dict() for s in self.springs], "next": self._next_spring_id,
+            "drag": None if self._drag is None else [list(self._drag.point), self._drag.vertex],
+            "iteration": self._iteration,
+        }, sort_keys=True).encode()
+        return array_sha256(self._x, self._xr, np.frombuffer(cfg, dtype=np.uint8))
+
+    def _session_inputs(self) -> dict[str, Any]:
+        sums = {"source_image": self.source.image_sha256, "source_surface": self.source.original_sha256,
+                "target": self._target_sha}
+        out: dict[str, Any] = {}
+        for role, sha in sums.items():
+            desc = dict(self._inputs_desc.get(role, {}))
+            out[role] = {"sha256": sha, "path": desc.get("path"), "generator": desc.get("generator")}
+        return out
+
+    def _session_setup(self) -> dict[str, Any]:
+        return {"params": self._initial_params.to_dict(),
+                "n_vertices": self.source.n_vertices,
+                "source_vertices_sha256": array_sha256(self._rest, self._faces)}
+
+    # --- command handlers -----------------------------------------------------------------------------------
+    def _check_point(self, point: Any, what: str) -> np.ndarray:
+        pt = np.asarray(point, dtype=np.float64)
+        if pt.shape != (3,) or not np.all(np.isfinite(pt)):
+            raise CommandError(f"{what} must be 3 finite coordinates (mm)")
+        if not bool(self.target.contains(pt[None])[0]):
+            raise CommandError(f"{what} {tuple(round(float(c), 2) for c in pt)} mm lies outside the target volume")
+        return pt
+
+    def _cmd_set_mode(self, mode: str, clusters: int | None = None) -> None:
+        if clusters is not None:
+            self.params = self.params.updated(clusters=clusters)
+        self._mode = mode
+        self.clusters()
+
+    def _cmd_set_params(self, **values: Any) -> None:
+        new = self.params.updated(**values)
+        self._check_params(new)
+        self.params = new
+        if self._mode == "deform":
+            self.clusters()
+
+    def _cmd_add_spring(self, point: Vec3, stiffness: float | None = None) -> int:
+        pt = self._check_point(point, "click point")
+        sid = self._next_spring_id
+        self._next_spring_id += 1
+        k = self.params.spring_stiffness if stiffness is None else float(stiffness)
+        self._springs[sid] = Spring(sid, tuple(float(c) for c in pt), self._nearest_vertex(pt), k)  # type: ignore[arg-type]
+        return sid
+
+    def _cmd_remove_spring(self, id: int) -> None:
+        if id not in self._springs:
+            raise CommandError(f"no spring with id {id}; springs: {sorted(self._springs) or 'none'}")
+        del self._springs[id]
+
+    def _cmd_move_spring(self, id: int, point: Vec3) -> None:
+        if id not in self._springs:
+            raise CommandError(f"no spring with id {id}; springs: {sorted(self._springs) or 'none'}")
+        pt = self._check_point(point, "spring point")
+        s = self._springs[id]
+        self._springs[id] = Spring(id, tuple(float(c) for c in pt), self._nearest_vertex(pt), s.stiffness)  # type: ignore[arg-type]
+
+    def _cmd_clear_springs(self) -> None:
+        self._springs = {}
+
+    def _cmd_set_drag(self, point: Vec3 | None, anchor: Vec3 | None = None) -> None:
+        if point is None:
+            self._drag = None
+            return
+        pt = self._check_point(point, "drag point")
+        if anchor is not None:
+            v = self._nearest_vertex(np.asarray(anchor, dtype=np.float64))
+        elif self._drag is not None:
+            v = self._drag.vertex
+        else:
+            v = self._nearest_vertex(pt)
+        self._drag = Drag(tuple(float(c) for c in pt), v)  # type: ignore[arg-type]
+
+    def _cmd_run(self, iterations: int) -> int:
+        self.step(iterations)
+        return iterations
+
+    def _cmd_converge(self, max_iterations: int | None = None, tolerance_mm: float | None = None) -> int:
+        return self._converge(max_iterations or self.params.max_iterations, tolerance_mm or self.params.tolerance_mm)
+
+    # --- conveniences (each is a recorded command) --------------------------------------------------------------
+    def add_spring(self, point: Any, stiffness: float | None = None) -> int:
+        return int(self.apply("add_spring", point=point, stiffness=stiffness))
+
+    def remove_spring(self, id: int) -> None:
+        self.apply("remove_spring", id=id)
+
+    def set_mode(self, mode: str, clusters: int | None = None) -> None:
+        self.apply("set_mode", mode=mode, clusters=clusters)
+
+    def set_params(self, **values: Any) -> None:
+        self.apply("set_params", **values)
+
+    def set_drag(self, point: Any, anchor: Any = None) -> None:
+        self.apply("set_drag", point=point, anchor=anchor)
+
+    def run(self, iterations: int) -> None:
+        self.apply("run", iterations=iterations)
+
+    def converge(self, max_iterations: int | None = None, tolerance_mm: float | None = None) -> int:
+        return int(self.apply("converge", max_iterations=max_iterations, tolerance_mm=tolerance_mm))
+
+    def auto_register(self, init_iterations: int = 60, deform_iterations: int | None = None) -> int:
+        """Initialisation (rigid) then deformation to convergence; returns the iterations run."""
+        start = self._iteration
+        self.set_mode("init")
+        self.converge(max_iterations=init_iterations)
+        self.set_mode("deform")
+        self.converge(max_iterations=deform_iterations)
+        return self._iteration - start

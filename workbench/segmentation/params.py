@@ -1,0 +1,152 @@
+"""Engine parameters of the shape-matching segmentation (Section 3.2 of the thesis).
+
+All lengths are millimetres; ``search_range`` and ``profile_length`` count profile samples, whose
+spacing ``profile_spacing_mm`` defaults to the target's smallest voxel size (so "+-5 voxels").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+from workbench.errors import InputError
+
+FEATURES = ("gradient_magnitude", "directional", "intensity")
+
+
+@dataclass(frozen=True)
+class EngineParams:
+    """Parameters of :class:`~workbench.segmentation.engine.SegmentationModel` (validated on creation).
+
+    Attributes
+    ----------
+    clusters: number of shape-matching clusters in deformation mode (>= 1).
+    radius_mm: cluster radius around each centre vertex, mm (> 0).
+    profile_length: samples per 1D profile (L, >= 3).
+    search_range: shifts +-s profile samples searched by the similarity measure (>= 1).
+    profile_spacing_mm: distance between profile samples, mm; None = smallest target voxel size.
+    alpha_e: external (image) force weight, fraction of the best shift applied per iteration (0, 2].
+    alpha_i: internal force weight toward the shape-matching goals (0, 1].
+    spring_stiffness: default stiffness of click springs, fraction of the gap closed per iteration (0, 1].
+    spring_weight: weight of a spring's vertex in the cluster fits (>= 1); plain vertices weigh 1.
+    drag_stiffness: stiffness of the drag spring (0, 1].
+    plastic: rate of the plastic reference update x_ref <- x_ref + plastic (x - x_ref), [0, 1].
+    feature: profile feature, one of "gradient_magnitude", "directional" (gradient . normal), "intensity".
+    blur_sigma_mm: Gaussian blur of the images before the gradient, mm (>= 0).
+    similarity: name of the similarity measure ("ncc" built in; plugins of "similarity_measures").
+    min_similarity: shifts whose best score is below this are not applied.
+    tolerance_mm: convergence threshold on the mean vertex displacement per iteration, mm (> 0).
+    max_iterations: iteration cap of ``converge`` (>= 1).
+    init_transform: motion of the single cluster in initialisation mode: "rigid" (6 DOF, the thesis) or
+        "similarity" (7 DOF, adds a uniform scale).
+    global_blend: in deformation mode, weight in [0, 1) of the whole-surface fit (of ``init_transform``
+        kind) blended into the cluster goals; > 0 bounds how far the shape drifts from the source shape.
+    min_gain: a vertex moves only if its best shift's score beats the unshifted score by this much (>= 0).
+    spring_radius_mm: around each spring's vertex the image force fades out (zero at the vertex, full at
+        this distance): the expert's click overrides the image locally (0 = no fading).
+    """
+
+    clusters: int = 300
+    radius_mm: float = 6.0
+    profile_length: int = 50
+    search_range: int = 5
+    profile_spacing_mm: float | None = None
+    alpha_e: float = 1.0
+    alpha_i: float = 1.0
+    spring_stiffness: float = 0.5
+    spring_weight: float = 20.0
+    drag_stiffness: float = 0.3
+    plastic: float = 0.0
+    feature: str = "gradient_magnitude"
+    blur_sigma_mm: float = 1.0
+    similarity: str = "ncc"
+    min_similarity: float = 0.2
+    tolerance_mm: float = 0.01
+    max_iterations: int = 400
+    init_transform: str = "rigid"
+    global_blend: float = 0.0
+    min_gain: float = 0.0
+    spring_radius_mm: float = 8.0
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> InputError:
+            return InputError(f"{why} (got {getattr(self, name)!r})", name)
+
+        for name in ("clusters", "profile_length", "search_range", "max_iterations"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int):
+                if isinstance(v, float) and v.is_integer():
+                    object.__setattr__(self, name, int(v))
+                else:
+                    raise bad(name, "must be an integer")
+        for name in ("radius_mm", "profile_spacing_mm", "alpha_e", "alpha_i", "spring_stiffness", "spring_weight",
+                     "drag_stiffness", "plastic", "blur_sigma_mm", "min_similarity", "tolerance_mm", "global_blend",
+                     "min_gain", "spring_radius_mm"):
+            v = getattr(self, name)
+            if v is None and name == "profile_spacing_mm":
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise bad(name, "must be a number")
+            object.__setattr__(self, name, float(v))
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float) and not math.isfinite(v):
+                raise bad(f.name, "must be finite")
+        if self.clusters < 1:
+            raise bad("clusters", "must be at least 1")
+        if not self.radius_mm > 0:
+            raise bad("radius_mm", "must be positive")
+        if self.profile_length < 3:
+            raise bad("profile_length", "must be at least 3 samples")
+        if self.search_range < 1:
+            raise bad("search_range", "must be at least 1 sample")
+        if self.profile_spacing_mm is not None and not self.profile_spacing_mm > 0:
+            raise bad("profile_spacing_mm", "must be positive")
+        if not 0 < self.alpha_e <= 2:
+            raise bad("alpha_e", "must be in (0, 2]")
+        if not 0 < self.alpha_i <= 1:
+            raise bad("alpha_i", "must be in (0, 1]")
+        for name in ("spring_stiffness", "drag_stiffness"):
+            if not 0 < getattr(self, name) <= 1:
+                raise bad(name, "must be in (0, 1]")
+        if not self.spring_weight >= 1:
+            raise bad("spring_weight", "must be at least 1")
+        if not 0 <= self.plastic <= 1:
+            raise bad("plastic", "must be in [0, 1]")
+        if self.feature not in FEATURES:
+            raise bad("feature", f"must be one of {', '.join(FEATURES)}")
+        if not self.blur_sigma_mm >= 0:
+            raise bad("blur_sigma_mm", "must be >= 0")
+        if not isinstance(self.similarity, str) or not self.similarity:
+            raise bad("similarity", "must be the name of a similarity measure")
+        if not self.tolerance_mm > 0:
+            raise bad("tolerance_mm", "must be positive")
+        if not 0 <= self.global_blend < 1:
+            raise bad("global_blend", "must be in [0, 1)")
+        if not self.spring_radius_mm >= 0:
+            raise bad("spring_radius_mm", "must be >= 0")
+        if not self.min_gain >= 0:
+            raise bad("min_gain", "must be >= 0")
+        if self.init_transform not in ("rigid", "similarity"):
+            raise bad("init_transform", "must be 'rigid' or 'similarity'")
+        if self.max_iterations < 1:
+            raise bad("max_iterations", "must be at least 1")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> EngineParams:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise InputError(f"unknown engine parameter(s): {', '.join(unknown)}", "params")
+        return cls(**values)
+
+    def updated(self, **changes: Any) -> EngineParams:
+        known = {f.name for f in fields(self)}
+        unknown = sorted(set(changes) - known)
+        if unknown:
+            raise InputError(f"unknown engine parameter(s): {', '.join(unknown)}", "params")
+        return replace(self, **changes)

@@ -1,0 +1,391 @@
+"""The evaluation protocol of thesis Section 3.2 on a cohort: within each group every subject is the
+target with every other member as the source; Dice and MHD before interaction (automatic registration)
+and after the simulated expert's clicks; a sensitivity sweep of cluster number, cluster radius, search
+range and stiffness (alpha_e); CSV tables and PNG plots (after thesis Figs. 3.16-3.19).
+
+:func:`run_one` is a pure top-level function ``params dict -> result dict`` (file paths in, numbers
+out) so any executor can run it: a local process pool here, Dask elsewhere.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import os
+import sys
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from workbench.errors import InputError
+from workbench.types import StrPath
+
+log = logging.getLogger(__name__)
+
+#: engine parameters of the protocol (the thesis' fixed values, plus the damping and profile settings
+#: tuned on the synthetic cohort; see the README)
+PROTOCOL_ENGINE: dict[str, Any] = {}
+
+SWEEPS: dict[str, list[Any]] = {
+    "clusters": [1, 50, 150, 300, 600],
+    "radius_mm": [2.0, 4.0, 6.0, 10.0, 15.0],
+    "search_range": [2, 3, 5, 8, 12],
+    "alpha_e": [0.25, 0.5, 1.0, 1.5, 2.0],
+}
+QUICK_SWEEPS: dict[str, list[Any]] = {
+    "clusters": [1, 300],
+    "radius_mm": [4.0, 10.0],
+    "search_range": [3, 8],
+    "alpha_e": [0.5, 1.5],
+}
+
+
+# --- one run ---------------------------------------------------------------------------------------------
+def _load_surface(path: str) -> tuple[np.ndarray, np.ndarray]:
+    from workbench.imaging.io import read_surface
+
+    v, f = read_surface(path)
+    return np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)
+
+
+def remeshed_source(surface: str, n_vertices: int, cache_dir: str | None) -> tuple[np.ndarray, np.ndarray]:
+    """The source surface remeshed to ``n_vertices`` (cached as .npz in ``cache_dir`` by file checksum)."""
+    from workbench.segmentation.remesh import remesh
+    from workbench.sessions.checksums import file_sha256
+
+    key = f"{file_sha256(surface)[:16]}_{n_vertices}"
+    if cache_dir:
+        p = Path(cache_dir) / f"{key}.npz"
+        if p.is_file():
+            z = np.load(p)
+            return z["v"], z["f"]
+    v, f = remesh(*_load_surface(surface), n_vertices, source=surface)
+    if cache_dir:
+        Path(cache_dir).mkdir(parents=True, exist_ok=True)
+        tmp = Path(cache_dir) / f".{key}.{os.getpid()}.npz"
+        np.savez(tmp, v=v, f=f)
+        os.replace(tmp, Path(cache_dir) / f"{key}.npz")
+    return v, f
+
+
+def run_one(params: dict[str, Any]) -> dict[str, Any]:
+    """One registration: source -> target, automatic then with oracle clicks.
+
+    params: {"source": {"id", "image", "surface"}, "target": {"id", "image", "labels", "surface"},
+    "group", "engine": EngineParams fields, "n_vertices" (2502), "init_iterations" (150),
+    "deform_iterations" (150), "budget" (10), "iterations_per_click" (40), "cache_dir",
+    "session_out" (optional path of a session file to write), "tag" (free text)}.
+    Returns the metrics before and after interaction, the clicks' Dice/MHD curve and timings.
+    """
+    from workbench.imaging.io import read_volume
+    from workbench.segmentation import metrics as M
+    from workbench.segmentation.engine import SegmentationModel
+    from workbench.segmentation.oracle import Oracle, run_oracle
+    from workbench.segmentation.params import EngineParams
+    from workbench.segmentation.source import SourceModel
+
+    t_start = time.perf_counter()
+    src, tgt = params["source"], params["target"]
+    n_vertices = int(params.get("n_vertices", 2502))
+    sv, sf = remeshed_source(src["surface"], n_vertices, params.get("cache_dir"))
+    source_image = read_volume(src["image"])
+    target_image = read_volume(tgt["image"])
+    labels = read_volume(tgt["labels"])
+    tv, tf = _load_surface(tgt["surface"])
+    engine = EngineParams.from_dict({**PROTOCOL_ENGINE, **params.get("engine", {})})
+    origin = {"source_image": {"path": str(src["image"])}, "source_surface": {"path": str(src["surface"])},
+              "target": {"path": str(tgt["image"])}}
+    source = SourceModel(source_image, sv, sf, None, origin)
+    model = SegmentationModel(source, target_image, engine, inputs=origin)
+
+    def measure() -> dict[str, float]:
+        x = model.vertices
+        lab = M.rasterize(x, model.faces, labels)
+        ab, ba = M.surface_distances(x, tv, model.faces, tf)
+        return {"dice": 100.0 * M.dice(lab, labels), "mhd": float(max(ab.mean(), ba.mean())),
+                "hd95": float(max(np.percentile(ab, 95), np.percentile(ba, 95))),
+                "msd": float(np.concatenate([ab, ba]).mean())}
+
+    initial = measure()
+    t0 = time.perf_counter()
+    model.set_mode("init")
+    n_init = model.converge(max_iterations=int(params.get("init_iterations", 150)))
+    model.set_mode("deform")
+    n_def = model.converge(max_iterations=int(params.get("deform_iterations", 150)))
+    t_auto = time.perf_counter() - t0
+    before = measure()
+    curve = [before]
+    budget = int(params.get("budget", 10))
+    clicks: list[Any] = []
+    if budget > 0:
+        oracle = Oracle(tv, tf, target_image, budget=budget)
+        clicks = run_oracle(model, oracle, int(params.get("iterations_per_click", 40)),
+                            after_click=lambda m, c: curve.append(measure()))
+    after = curve[-1]
+    if params.get("session_out"):
+        model.save_session(params["session_out"])
+    out: dict[str, Any] = {
+        "tag": params.get("tag", "main"), "group": params.get("group", ""),
+        "source": src.get("id", ""), "target": tgt.get("id", ""),
+        "initial_dice": initial["dice"], "initial_mhd": initial["mhd"],
+        "before_dice": before["dice"], "before_mhd": before["mhd"], "before_hd95": before["hd95"],
+        "before_msd": before["msd"],
+        "after_dice": after["dice"], "after_mhd": after["mhd"], "after_hd95": after["hd95"], "after_msd": after["msd"],
+        "clicks": len(clicks), "init_iterations": n_init, "deform_iterations": n_def,
+        "iterations": model.iteration, "auto_seconds": t_auto, "total_seconds": time.perf_counter() - t_start,
+        "curve_dice": [c["dice"] for c in curve], "curve_mhd": [c["mhd"] for c in curve],
+    }
+    for k, v in params.get("engine", {}).items():
+        out[f"param_{k}"] = v
+    return out
+
+
+# --- planning ----------------------------------------------------------------------------------------------
+def _entries(cohort_dir: StrPath) -> list[dict[str, Any]]:
+    from workbench.imaging.phantom import load_cohort
+
+    return [{"id": e.id, "group": e.group, "image": str(e.image), "labels": str(e.labels),
+             "surface": str(e.surface)} for e in load_cohort(cohort_dir)]
+
+
+def plan(cohort_dir: StrPath, quick: bool = False, cache_dir: str | None = None,
+         sweep: bool = True, budget: int = 10) -> list[dict[str, Any]]:
+    """The protocol's runs: main (every within-group ordered pair, with oracle) and the sweep (a subset
+    of pairs, automatic registration only, one parameter varied at a time)."""
+    entries = _entries(cohort_dir)
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for e in entries:
+        groups.setdefault(e["group"], []).append(e)
+    if quick:
+        groups = {g: members[:3] for g, members in groups.items()}
+    tasks: list[dict[str, Any]] = []
+    pairs: list[tuple[str, dict[str, Any], dict[str, Any]]] = []
+    for g, members in sorted(groups.items()):
+        for t in members:
+            for s in members:
+                if s["id"] != t["id"]:
+                    pairs.append((g, s, t))
+    for g, s, t in pairs:
+        tasks.append({"tag": "main", "group": g, "source": s, "target": t, "budget": budget, "cache_dir": cache_dir})
+    if sweep:
+        sub = pairs[:: max(1, len(pairs) // (4 if quick else 12))][: (4 if quick else 12)]
+        for name, values in (QUICK_SWEEPS if quick else SWEEPS).items():
+            for value in values:
+                for g, s, t in sub:
+                    tasks.append({"tag": f"sweep:{name}", "group": g, "source": s, "target": t, "budget": 0,
+                                  "engine": {name: value}, "cache_dir": cache_dir})
+    return tasks
+
+
+# --- running -------------------------------------------------------------------------------------------------
+def _progress(done: int, total: int, start: float, stream: Any = sys.stderr) -> None:
+    width = 30
+    frac = done / max(total, 1)
+    el = time.perf_counter() - start
+    eta = el / done * (total - done) if done else 0.0
+    bar = "#" * int(width * frac) + "-" * (width - int(width * frac))
+    stream.write(f"\r[{bar}] {done}/{total} runs  {el:6.0f} s elapsed, ~{eta:5.0f} s left")
+    if done == total:
+        stream.write("\n")
+    stream.flush()
+
+
+def execute(tasks: list[dict[str, Any]], workers: int | None = None,
+            progress: Callable[[int, int, float], None] | None = _progress) -> list[dict[str, Any]]:
+    """Runs ``tasks`` with :func:`run_one` over a process pool (``workers`` = cores by default), in order."""
+    workers = workers or os.cpu_count() or 1
+    start = time.perf_counter()
+    results: list[dict[str, Any] | None] = [None] * len(tasks)
+    if workers == 1:
+        for i, t in enumerate(tasks):
+            results[i] = _safe_run(t)
+            if progress:
+                progress(i + 1, len(tasks), start)
+        return [r for r in results if r is not None]
+    with ProcessPoolExecutor(max_workers=workers) as ex:
+        futs = {ex.submit(_safe_run, t): i for i, t in enumerate(tasks)}
+        for n, fut in enumerate(as_completed(futs), 1):
+            results[futs[fut]] = fut.result()
+            if progress:
+                progress(n, len(tasks), start)
+    return [r for r in results if r is not None]
+
+
+def _safe_run(task: dict[str, Any]) -> dict[str, Any]:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        return run_one(task)
+    except Exception as exc:  # one failed run is reported in the table, it does not stop the protocol
+        log.exception("run failed")
+        return {"tag": task.get("tag"), "group": task.get("group"), "source": task["source"].get("id"),
+                "target": task["target"].get("id"), "error": f"{type(exc).__name__}: {exc}"}
+
+
+def prepare_cache(tasks: list[dict[str, Any]], workers: int | None, n_vertices: int = 2502) -> None:
+    """Remeshes each distinct source surface once (in parallel) before the runs."""
+    surfaces = sorted({t["source"]["surface"] for t in tasks})
+    cache = tasks[0].get("cache_dir") if tasks else None
+    if not cache:
+        return
+    with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as ex:
+        list(ex.map(remeshed_source, surfaces, [n_vertices] * len(surfaces), [cache] * len(surfaces)))
+
+
+# --- tables and plots -------------------------------------------------------------------------------------------
+SCALARS = ["tag", "group", "source", "target", "initial_dice", "initial_mhd", "before_dice", "before_mhd",
+           "before_hd95", "before_msd", "after_dice", "after_mhd", "after_hd95", "after_msd", "clicks",
+           "init_iterations", "deform_iterations", "iterations", "auto_seconds", "total_seconds", "error"]
+
+
+def write_csv(rows: Iterable[dict[str, Any]], path: Path, columns: list[str]) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.4f}" if isinstance(v, float) else v) for k, v in r.items() if k in columns})
+
+
+def summarise(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean and SD of Dice (%) and MHD (mm) before and after interaction, per group and overall."""
+    main = [r for r in results if r.get("tag") == "main" and "error" not in r]
+    rows = []
+    for g in sorted({r["group"] for r in main}) + ["all"]:
+        rs = [r for r in main if g in ("all", r["group"])]
+        if not rs:
+            continue
+        row: dict[str, Any] = {"group": g, "runs": len(rs)}
+        for key in ("before_dice", "before_mhd", "after_dice", "after_mhd", "before_hd95", "after_hd95"):
+            vals = np.array([r[key] for r in rs], dtype=float)
+            row[f"{key}_mean"] = float(vals.mean())
+            row[f"{key}_sd"] = float(vals.std(ddof=1)) if len(vals) > 1 else 0.0
+        row["clicks_mean"] = float(np.mean([r["clicks"] for r in rs]))
+        row["auto_seconds_median"] = float(np.median([r["auto_seconds"] for r in rs]))
+        rows.append(row)
+    return rows
+
+
+def sweep_summary(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    rows = []
+    for r in results:
+        if not str(r.get("tag", "")).startswith("sweep:") or "error" in r:
+            continue
+        name = r["tag"].split(":", 1)[1]
+        rows.append((name, r.get(f"param_{name}"), r["before_dice"], r["before_mhd"]))
+    out = []
+    for name, value in sorted({(n, v) for n, v, _, _ in rows}, key=lambda t: (t[0], float(t[1] or 0))):
+        d = np.array([x[2] for x in rows if x[0] == name and x[1] == value])
+        m = np.array([x[3] for x in rows if x[0] == name and x[1] == value])
+        out.append({"parameter": name, "value": value, "runs": len(d), "dice_mean": float(d.mean()),
+                    "dice_sd": float(d.std(ddof=1)) if len(d) > 1 else 0.0, "mhd_mean": float(m.mean()),
+                    "mhd_sd": float(m.std(ddof=1)) if len(m) > 1 else 0.0})
+    return out
+
+
+def plot_results(results: list[dict[str, Any]], out: Path) -> list[Path]:
+    """PNG figures: Dice and MHD before/after per group (Figs. 3.16-3.17), the click curve, the sweep
+    (Figs. 3.18-3.19). Returns the written paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written: list[Path] = []
+    main = [r for r in results if r.get("tag") == "main" and "error" not in r]
+    groups = sorted({r["group"] for r in main})
+    if main:
+        fig, axes = plt.subplots(1, 2, figsize=(8, 3.4))
+        for ax, key, label in ((axes[0], "dice", "Dice (%)"), (axes[1], "mhd", "MHD (mm)")):
+            data, names = [], []
+            for g in groups:
+                for stage in ("before", "after"):
+                    data.append([r[f"{stage}_{key}"] for r in main if r["group"] == g])
+                    names.append(f"{g}\n{stage}")
+            ax.boxplot(data, tick_labels=names)
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+        axes[0].set_title("Dice before / after oracle clicks")
+        axes[1].set_title("Modified Hausdorff distance")
+        fig.tight_layout()
+        p = out / "dice_mhd_by_group.png"
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        written.append(p)
+        fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))
+        for g in groups:
+            curves = [r["curve_dice"] for r in main if r["group"] == g]
+            mcurves = [r["curve_mhd"] for r in main if r["group"] == g]
+            n = max(len(c) for c in curves)
+            pad = np.array([c + [c[-1]] * (n - len(c)) for c in curves])
+            mpad = np.array([c + [c[-1]] * (n - len(c)) for c in mcurves])
+            axes[0].errorbar(np.arange(n), pad.mean(0), pad.std(0), label=g, capsize=2)
+            axes[1].errorbar(np.arange(n), mpad.mean(0), mpad.std(0), label=g, capsize=2)
+        axes[0].set_xlabel("oracle clicks")
+        axes[0].set_ylabel("Dice (%)")
+        axes[1].set_xlabel("oracle clicks")
+        axes[1].set_ylabel("MHD (mm)")
+        axes[0].legend()
+        for ax in axes:
+            ax.grid(alpha=0.3)
+        fig.tight_layout()
+        p = out / "clicks_curve.png"
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        written.append(p)
+    sw = sweep_summary(results)
+    if sw:
+        names = sorted({r["parameter"] for r in sw})
+        fig, axes = plt.subplots(2, len(names), figsize=(3.0 * len(names), 5.0), squeeze=False)
+        for j, name in enumerate(names):
+            rows = [r for r in sw if r["parameter"] == name]
+            xs = [float(r["value"]) for r in rows]
+            axes[0, j].errorbar(xs, [r["dice_mean"] for r in rows], [r["dice_sd"] for r in rows], marker="o", capsize=2)
+            axes[1, j].errorbar(xs, [r["mhd_mean"] for r in rows], [r["mhd_sd"] for r in rows], marker="o", capsize=2,
+                                color="C1")
+            axes[0, j].set_title(name)
+            axes[1, j].set_xlabel(name)
+            for ax in axes[:, j]:
+                ax.grid(alpha=0.3)
+        axes[0, 0].set_ylabel("Dice (%)")
+        axes[1, 0].set_ylabel("MHD (mm)")
+        fig.suptitle("Sensitivity (automatic registration, no clicks)")
+        fig.tight_layout()
+        p = out / "sensitivity.png"
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        written.append(p)
+    return written
+
+
+def run_protocol(cohort_dir: StrPath, out_dir: StrPath, workers: int | None = None, quick: bool = False,
+                 sweep: bool = True, budget: int = 10, figures_dir: StrPath | None = None,
+                 progress: Callable[[int, int, float], None] | None = _progress) -> dict[str, Any]:
+    """Plans, runs and reports the protocol; writes runs.csv, summary.csv, sweep.csv, results.json and PNGs."""
+    cohort = Path(cohort_dir)
+    if not (cohort / "cohort.json").is_file():
+        raise InputError("no cohort.json in this folder (make one with `workbench phantom`)", cohort)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = str(out / "cache")
+    tasks = plan(cohort, quick=quick, cache_dir=cache, sweep=sweep, budget=budget)
+    t0 = time.perf_counter()
+    prepare_cache(tasks, workers)
+    results = execute(tasks, workers, progress)
+    wall = time.perf_counter() - t0
+    write_csv(results, out / "runs.csv", SCALARS + [f"param_{k}" for k in SWEEPS])
+    summary = summarise(results)
+    if summary:
+        write_csv(summary, out / "summary.csv", list(summary[0].keys()))
+    sw = sweep_summary(results)
+    if sw:
+        write_csv(sw, out / "sweep.csv", list(sw[0].keys()))
+    (out / "results.json").write_text(json.dumps({"runs": results, "summary": summary, "sweep": sw,
+                                                  "wall_seconds": wall}, indent=1))
+    figs = plot_results(results, Path(figures_dir) if figures_dir else out)
+    failed = [r for r in results if "error" in r]
+    return {"summary": summary, "sweep": sw, "figures": [str(p) for p in figs], "runs": len(results),
+            "failed": len(failed), "wall_seconds": wall, "out": str(out)}
