@@ -168,3 +168,58 @@ def test_artisynth_subgroup_exciters_drive_their_fibres(artisynth: TongueJawMode
     driven = sum(len(fe.fibre_muscles[a].segments) for a in fe.exciters["artisynth:GGPp"])
     total = sum(len(fe.fibre_muscles[a].segments) for a in h.actuators["GGP_L"] + h.actuators["GGP_R"])
     assert 0 < driven < total
+
+
+def test_continuum_muscles_builtin() -> None:
+    # Blemker continuum bundles instead of point-to-point fibres: GGP still protrudes, SL still raises the tip
+    model = default_model()
+    tip, _ = _tip_and_blade(model)
+    fe, h = build_fe(model, bones="fixed", muscles="continuum")
+    assert fe.bundles and not fe.fibre_muscles
+    d = {}
+    for name in ("GGP", "SL"):
+        r = simulate(model, {name: 0.1}, built=build_fe(model, bones="fixed", muscles="continuum"))
+        d[name] = r.displacement()[tip]
+    assert d["GGP"][1] > 0.25e-3 and d["SL"][2] > 0.5e-3
+
+
+def test_segment_force_shares_follow_element_volumes() -> None:
+    # two hexes side by side, the second twice as long: a fibre along their shared bottom edge line gets
+    # shares proportional to the volume around each segment (ArtiSynth's rule)
+    from workbench.anatomy.build import _segment_weights
+    from workbench.anatomy.geometry import element_volumes
+    from workbench.fem.mesh import Mesh
+    from workbench.muscles.bundles import Bundle
+
+    xs = np.array([0.0, 1.0, 3.0])
+    nodes = np.array([[x, y, z] for z in (0.0, 1.0) for y in (0.0, 1.0) for x in xs])
+    idx = {tuple(p): i for i, p in enumerate(nodes.tolist())}
+
+    def hexa(x0: float, x1: float) -> list[int]:
+        c = [(x0, 0, 0), (x1, 0, 0), (x1, 1, 0), (x0, 1, 0), (x0, 0, 1), (x1, 0, 1), (x1, 1, 1), (x0, 1, 1)]
+        return [idx[tuple(float(v) for v in p)] for p in c]
+
+    mesh = Mesh(nodes, {"hex8": np.array([hexa(0.0, 1.0), hexa(1.0, 3.0)])})
+    vol = element_volumes(mesh)
+    assert vol.tolist() == pytest.approx([1.0, 2.0])
+    conn = list(mesh.cells["hex8"])
+    eon: list[list[int]] = [[] for _ in range(mesh.n_nodes)]
+    for e, row in enumerate(conn):
+        for n in row:
+            eon[int(n)].append(e)
+    fib = np.array([idx[(0.0, 0.0, 0.0)], idx[(1.0, 0.0, 0.0)], idx[(3.0, 0.0, 0.0)]])
+    w = _segment_weights(Bundle("B", [0, 1], (fib,), 3.0), eon, vol)
+    assert w.tolist() == pytest.approx([1 / 3, 2 / 3])
+
+
+def test_tmj_keeps_the_condyle_on_its_path() -> None:
+    model = default_model()
+    r = simulate(model, {"jaw_openers": ramp(0.1, 0.1)}, mode="dynamic", bones="coupled", duration=0.15, h=0.015)
+    c0 = model.tmj.condyles[1]
+    c = r.landmarks["rtmj"]
+    s = c[:, 1] - c0[1]
+    height, _ = model.tmj.path_height(s)
+    assert s[-1] > 1e-3  # the openers pull the condyle forward ...
+    assert c[-1, 2] < c0[2] - 1e-4  # ... and down the articular eminence
+    assert np.all(c[:, 2] - c0[2] <= height + 2e-4)  # never above the path (one-sided joint)
+    assert np.all(s >= -2e-4)  # nor behind the posterior wall

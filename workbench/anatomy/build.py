@@ -30,7 +30,7 @@ Landmarks are tracked as body points (incisors) or nodes (the tongue tip), see :
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -360,13 +360,4 @@ def build_fe(
     damping = {b: BODY_DAMPING[b] for b in body_names if b in BODY_DAMPING}
     handles = FEHandles(model, bones, muscles, controls, actuators, body_names, refs, damping)
     return fe, handles
-
-
-def resolve_controls(handles: FEHandles, fe: object, names: Sequence[str]) -> list[str]:
-    """Check that every name is a control of the built model (exciters, bundles, segments, jaw muscles)."""
-    known = set(fe.control_names) | set(fe.actuator_names)  # type: ignore[attr-defined]
-    bad = [n for n in names if n not in known]
-    if bad:
-        raise InputError(f"unknown control(s) {bad}; known: {', '.join(sorted(handles.controls))}", "activations")
-    return list(names)
 
