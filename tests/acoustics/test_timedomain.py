@@ -99,3 +99,21 @@ def test_write_wav(tmp_path):
     np.testing.assert_allclose(data / 32767, x, atol=1e-4)
     with pytest.raises(InputError):
         write_wav(tmp_path / "n.wav", np.array([np.nan]), 44100)
+
+
+def test_explicit_and_tridiagonal_loss_paths_agree(monkeypatch):
+    import workbench.acoustics.timedomain as td
+
+    af = vowel_area_function("a", 40)
+    f, h_fast = impulse_transfer_function(af, duration=0.4)
+    monkeypatch.setattr(td, "EXPLICIT_LOSS_LIMIT", 0.0)  # force one tridiagonal solve per step
+    _, h_solve = impulse_transfer_function(af, duration=0.4)
+    np.testing.assert_allclose(peak_frequencies(f, np.abs(h_fast), 4), peak_frequencies(f, np.abs(h_solve), 4), rtol=0.005)
+    band = (f > 100) & (f < 4500)
+    level = 20 * np.log10(np.abs(h_fast[band]) / np.abs(h_solve[band]))
+    assert np.max(np.abs(level)) < 3.0  # dB: bandwidths nearly the same
+
+
+def test_strong_losses_stay_stable():
+    res = simulate(vowel_area_function("i", 40), 0.3, loss_scale=8.0)  # tridiagonal path
+    assert np.all(np.isfinite(res.audio)) and res.f0 > 50

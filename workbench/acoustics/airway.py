@@ -365,7 +365,7 @@ def plane_section(vertices: np.ndarray, faces: np.ndarray, origin: np.ndarray, n
         inside = wind > 0.5
         dist = float(np.hypot(cx, cy))
         score = (0.0 if inside else 1.0) + dist * (1e-3 if inside else 1.0)
-        if best is None or score < best[0] or (inside and best[0] < 1.0 and abs(area) < best[1] and dist < 1e-9):
+        if best is None or score < best[0]:
             best = (score, abs(area), o + cx * e1 + cy * e2)
     if best is None:
         return 0.0, o.copy()

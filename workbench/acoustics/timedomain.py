@@ -11,12 +11,16 @@ pressure of a piston in a baffle (parallel resistance and inertance, ``"piston"`
 
 Discretisation: the sections of the area function are the cells (non-uniform lengths allowed);
 pressures live at cell centres, volume velocities at the cell interfaces (staggered grid). A time step
-updates u from the pressure gradient with the loss terms implicit (one tridiagonal solve, so D may be
-large), then p from the divergence of the new u (symplectic Euler = leapfrog). The wave part is explicit:
-the step is the audio period divided by an integer ``substeps`` chosen from the largest eigenfrequency of
-the semi-discrete operator so that dt w_max <= 1.95. Areas vary linearly between the frames of a
-time-varying area function (re-sampled every ``AREA_EVERY`` = 8 audio samples, far above articulatory
-rates); section lengths are fixed. The radiated sound is d(U_lips)/dt.
+updates u from the pressure gradient, then p from the divergence of the new u (symplectic Euler, i.e.
+leapfrog). The local loss d(A) and the radiation load are implicit; the D(A) u'' coupling of neighbouring
+volume velocities is a stabilised explicit step while it is weak (dt D(A) A (1/h_l + 1/h_r) / delta <=
+``EXPLICIT_LOSS_LIMIT``, true for the default losses) and otherwise part of one tridiagonal solve per
+step. The wave part is explicit: the step is the audio period divided by an integer ``substeps`` chosen
+from the largest eigenfrequency of the semi-discrete operator so that dt w_max <= 1.95. The glottal flow
+is coupled semi-implicitly (the first cell's pressure responds to the new flow within the step). Areas
+vary linearly between the frames of a time-varying area function (re-sampled every ``AREA_EVERY`` = 8
+audio samples, far above articulatory rates); section lengths are fixed. The radiated sound is
+d(U_lips)/dt.
 """
 
 from __future__ import annotations
@@ -43,11 +47,14 @@ log = logging.getLogger(__name__)
 FS_DEFAULT = 44100
 #: a time-varying area function is re-interpolated every this many audio samples (5.5 kHz at 44.1 kHz)
 AREA_EVERY = 8
+#: the D(A) coupling of neighbouring volume velocities is a stabilised explicit step while
+#: dt D(A) A (1/h_left + 1/h_right) / delta stays below this; above it a tridiagonal solve per step
+EXPLICIT_LOSS_LIMIT = 1.0
 
 
 @numba.njit(cache=True, error_model="numpy")
 def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation, gl, ps_env,
-            impulse, audio, flow, x1_out):  # pragma: no cover - compiled
+            impulse, explicit, audio, flow, x1_out):  # pragma: no cover - compiled
     n = h.size
     n_frames = frames.shape[0]
     p = np.zeros(n)
@@ -71,6 +78,10 @@ def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation
     inv = np.zeros(n)
     gcoef = np.zeros(n)
     ratio_a = np.ones(n)
+    inv_loc = np.ones(n)
+    inv_dif = np.ones(n)
+    wrk = np.zeros(n + 1)
+    rg = 0.0
     g = 0.0
     ls = 1.0
     m1, m2, k1, k2, kc = gl[0], gl[1], gl[2], gl[3], gl[4]
@@ -225,6 +236,14 @@ def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation
                             diag += gcoef[n - 1] * g
                     di[i - 1] = diag
                     ratio_a[i - 1] = a / ai_prev[i]
+                rg = 0.0
+                if radiation == 1:
+                    rg = gcoef[n - 1] * g
+                for r in range(n):
+                    coupling = -lo[r] - up[r]
+                    local = di[r] - coupling  # 1 + local loss (+ radiation at the lips)
+                    inv_loc[r] = 1.0 / local
+                    inv_dif[r] = 1.0 / (1.0 + coupling)
                 # Thomas factorisation
                 cp[0] = up[0] / di[0]
                 inv[0] = 1.0 / di[0]
@@ -232,42 +251,70 @@ def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation
                     mden = di[r] - lo[r] * cp[r - 1]
                     inv[r] = 1.0 / mden
                     cp[r] = up[r] * inv[r]
-            # right-hand sides fused with the forward sweep (stored factorisation); u_0 is known
-            rr = u[1] * ratio_a[0] - gcoef[0] * (p[1] - p[0]) if n > 1 else 0.0
-            if n > 1:
-                dp[0] = (rr - lo[0] * u[0]) * inv[0]
-                for r in range(1, n - 1):
-                    rr = u[r + 1] * ratio_a[r] - gcoef[r] * (p[r + 1] - p[r])
-                    dp[r] = (rr - lo[r] * dp[r - 1]) * inv[r]
-            rr = u[n] * ratio_a[n - 1] + gcoef[n - 1] * p[n - 1]
-            if radiation == 1:
-                rr += gcoef[n - 1] * g * w_ind
-            if n > 1:
-                dp[n - 1] = (rr - lo[n - 1] * dp[n - 2]) * inv[n - 1]
+            if explicit:
+                # weak loss coupling: the wave step with the local loss implicit (no solve), then the
+                # D(A) u'' coupling as one stabilised explicit diffusion step, fused with continuity
+                for i in range(1, n):
+                    wrk[i] = (u[i] * ratio_a[i - 1] - gcoef[i - 1] * (p[i] - p[i - 1])) * inv_loc[i - 1]
+                wrk[n] = (u[n] * ratio_a[n - 1] + gcoef[n - 1] * p[n - 1] + rg * w_ind) * inv_loc[n - 1]
+                wrk[0] = u[0]
+                for i in range(1, n + 1):
+                    du = -lo[i - 1] * (wrk[i - 1] - wrk[i])
+                    if i < n:
+                        du -= up[i - 1] * (wrk[i + 1] - wrk[i])
+                    u[i] = wrk[i] + du * inv_dif[i - 1]
+                    if not moving:
+                        p[i - 1] -= dtc_h[i - 1] * (u[i] - u[i - 1]) * inv_a[i - 1]
+                if moving:
+                    for j in range(n):
+                        p[j] = (a_now[j] * p[j] - dtc_h[j] * (u[j + 1] - u[j]) - (a_next[j] - a_now[j])) / a_next[j]
+                    for j in range(n):
+                        a_now[j] = a_next[j]
+                        inv_a[j] = 1.0 / a_now[j]
+                    inv_s = inv_a[0]
+                    kap_geo = dt * c * inv_a[0] / h[0]
+                    kap = rc2 * kap_geo * inv_c
+                    for i in range(n + 1):
+                        ai_prev[i] = ai[i]
+                    for i in range(n):
+                        ratio_a[i] = 1.0
             else:
-                dp[0] = (rr - lo[0] * u[0]) * inv[0]
-            u[n] = dp[n - 1]
-            if moving:
-                for r in range(n - 2, -1, -1):
-                    u[r + 1] = dp[r] - cp[r] * u[r + 2]
-                for j in range(n):
-                    p[j] = (a_now[j] * p[j] - dtc_h[j] * (u[j + 1] - u[j]) - (a_next[j] - a_now[j])) / a_next[j]
-                for j in range(n):
-                    a_now[j] = a_next[j]
-                    inv_a[j] = 1.0 / a_now[j]
-                inv_s = inv_a[0]
-                kap_geo = dt * c * inv_a[0] / h[0]
-                kap = rc2 * kap_geo * inv_c
-                for i in range(n + 1):
-                    ai_prev[i] = ai[i]
-                for i in range(n):
-                    ratio_a[i] = 1.0
-            else:
-                # back substitution fused with the continuity update of the cell above
-                for r in range(n - 2, -1, -1):
-                    u[r + 1] = dp[r] - cp[r] * u[r + 2]
-                    p[r + 1] -= dtc_h[r + 1] * (u[r + 2] - u[r + 1]) * inv_a[r + 1]
-                p[0] -= dtc_h[0] * (u[1] - u[0]) * inv_a[0]
+                # right-hand sides fused with the forward sweep (stored factorisation); u_0 is known
+                rr = u[1] * ratio_a[0] - gcoef[0] * (p[1] - p[0]) if n > 1 else 0.0
+                if n > 1:
+                    dp[0] = (rr - lo[0] * u[0]) * inv[0]
+                    for r in range(1, n - 1):
+                        rr = u[r + 1] * ratio_a[r] - gcoef[r] * (p[r + 1] - p[r])
+                        dp[r] = (rr - lo[r] * dp[r - 1]) * inv[r]
+                rr = u[n] * ratio_a[n - 1] + gcoef[n - 1] * p[n - 1]
+                if radiation == 1:
+                    rr += gcoef[n - 1] * g * w_ind
+                if n > 1:
+                    dp[n - 1] = (rr - lo[n - 1] * dp[n - 2]) * inv[n - 1]
+                else:
+                    dp[0] = (rr - lo[0] * u[0]) * inv[0]
+                u[n] = dp[n - 1]
+                if moving:
+                    for r in range(n - 2, -1, -1):
+                        u[r + 1] = dp[r] - cp[r] * u[r + 2]
+                    for j in range(n):
+                        p[j] = (a_now[j] * p[j] - dtc_h[j] * (u[j + 1] - u[j]) - (a_next[j] - a_now[j])) / a_next[j]
+                    for j in range(n):
+                        a_now[j] = a_next[j]
+                        inv_a[j] = 1.0 / a_now[j]
+                    inv_s = inv_a[0]
+                    kap_geo = dt * c * inv_a[0] / h[0]
+                    kap = rc2 * kap_geo * inv_c
+                    for i in range(n + 1):
+                        ai_prev[i] = ai[i]
+                    for i in range(n):
+                        ratio_a[i] = 1.0
+                else:
+                    # back substitution fused with the continuity update of the cell above
+                    for r in range(n - 2, -1, -1):
+                        u[r + 1] = dp[r] - cp[r] * u[r + 2]
+                        p[r + 1] -= dtc_h[r + 1] * (u[r + 2] - u[r + 1]) * inv_a[r + 1]
+                    p[0] -= dtc_h[0] * (u[1] - u[0]) * inv_a[0]
             if radiation == 1:
                 prad = g * (u[n] - w_ind)
                 w_ind += dt * prad / ls
@@ -332,6 +379,23 @@ def _omega_max(lengths: np.ndarray, areas: np.ndarray, c: float) -> float:
     return float(np.sqrt(np.max(np.abs(lam))))
 
 
+def _losses_explicit(lengths: np.ndarray, frames: np.ndarray, dt: float, d0: float, dd0: float) -> bool:
+    """True when the loss coupling between neighbours is weak enough to be treated explicitly."""
+    a = np.minimum(frames.min(axis=0), np.inf)
+    ai = np.empty(lengths.size + 1)
+    ai[0], ai[-1] = a[0], a[-1]
+    ai[1:-1] = np.minimum(a[:-1], a[1:])
+    delta = np.empty(lengths.size + 1)
+    delta[0] = 0.5 * lengths[0]
+    delta[1:-1] = 0.5 * (lengths[:-1] + lengths[1:])
+    delta[-1] = 0.5 * lengths[-1]
+    inv_h = np.concatenate([[1.0 / lengths[0]], 1.0 / np.minimum(lengths[:-1], lengths[1:]), [1.0 / lengths[-1]]])
+    ra = 1.0 / np.sqrt(ai)
+    number = 2.0 * dd0 * ra * dt / delta * inv_h
+    del d0
+    return bool(np.max(number) <= EXPLICIT_LOSS_LIMIT)
+
+
 def choose_substeps(area_function: AreaFunction, fs: float, c: float = C_SOUND) -> int:
     """Solver steps per audio sample so that dt * w_max <= 1.95 over all frames."""
     frames = np.atleast_2d(area_function.areas)
@@ -389,7 +453,9 @@ def simulate(area_function: AreaFunction, duration: float = 0.5, *, fs: int = FS
     x1 = np.zeros(n_audio)
     ok = _kernel(n_audio, sub, dt, c, rho, np.ascontiguousarray(area_function.lengths), frames,
                  np.ascontiguousarray(times, dtype=float), d0 * loss_scale, dd0 * loss_scale,
-                 1 if radiation == "piston" else 0, gl, ps_env, bool(impulse), audio, flow, x1)
+                 1 if radiation == "piston" else 0, gl, ps_env, bool(impulse),
+                 _losses_explicit(area_function.lengths, frames, dt, d0 * loss_scale, dd0 * loss_scale),
+                 audio, flow, x1)
     if not ok or not np.all(np.isfinite(audio)):
         raise ConvergenceError("time-domain synthesis became unstable (non-finite values); "
                                "try more substeps or larger minimum areas")
