@@ -23,3 +23,21 @@ def test_reused_factorization_solves_drifting_matrices() -> None:
         ref = spla.spsolve(A.tocsc(), b)
         np.testing.assert_allclose(x, ref, rtol=1e-7, atol=1e-9 * np.abs(ref).max())
     assert lin.factorizations < 12  # the factors were reused for some of the matrices
+
+
+def test_factorize_without_cholespy_and_for_indefinite_matrices(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    import workbench.fem.linear as lin
+
+    rng = np.random.default_rng(2)
+    n = 60
+    base = sp.random(n, n, density=0.1, random_state=3)
+    spd = (base @ base.T + sp.eye(n)).tocsc()
+    indefinite = (spd - 3.0 * sp.eye(n)).tocsc()
+    b = rng.normal(size=n)
+    for A in (spd, indefinite):
+        x = lin.factorize(A)(b)
+        np.testing.assert_allclose(A @ x, b, atol=1e-9)
+    monkeypatch.setattr(lin, "CholeskySolverD", None)
+    solve = lin.factorize(spd)
+    assert solve.cholesky is False  # type: ignore[attr-defined]
+    np.testing.assert_allclose(spd @ solve(b), b, atol=1e-9)

@@ -19,8 +19,10 @@ Model building (:mod:`workbench.fem.model`)
     ``model.fix_nodes(nodes, components="xyz", positions=None)`` fixes node dofs (optionally moved to
         ``positions`` (k, 3) m, e.g. for prescribed stretch).
     ``model.add_rigid_body(RigidBody.from_surface(name, vertices (n,3) m, faces (m,3), density=2000.0,
-        dynamic=True)) -> RigidBody``; ``model.attach_nodes(nodes, body_name)`` (FE nodes move with
-        the body; eliminated through the attachment Jacobian).
+        dynamic=True)) -> RigidBody`` (or ``RigidBody(name, mass, inertia, position, ..., damping=(lin,
+        ang))``; frame origin = centre of mass; body dofs: COM velocity and world angular velocity);
+        ``model.attach_nodes(nodes, body_name)`` (FE nodes move with the body; eliminated through the
+        attachment Jacobian).
     ``model.add_bundle(name, elements (k,) int, directions (k,3) or (k,Q,3), fibre=BlemkerFibre(...),
         stiffening=True)``: continuum Blemker fibre stress, activation ``a`` of the bundle; elements of
         activated bundles stiffen (C10, C20 scaled by ``1 + 9 min(sum a, 1)``).
@@ -52,13 +54,17 @@ is reused over steps / Newton iterations through preconditioned CG (``model.line
     ``static_solve(model, activations=None, load_steps=1, tol=1e-8, max_iter=30) -> StaticResult``
         (Newton, energy line search, load stepping of activations and loads; result: ``iterations``,
         ``residual``; the model state is updated).
-    ``step(model, h=0.01, activations=None)``: one constrained linearly implicit backward-Euler step.
-    ``forward_simulate(model, activations, duration, h=0.01) -> Trajectory`` with ``times`` (T,),
+    ``step(model, h=0.01, activations=None, tangent_interval=1)``: one constrained linearly implicit
+        backward-Euler step (``tangent_interval`` > 1 reuses the factorised step matrix for that many
+        steps: about 2.5x faster per step, larger time-discretisation error in fast transients).
+    ``forward_simulate(model, activations, duration, h=0.01, record_every=1, tangent_interval=1)
+        -> Trajectory`` with ``times`` (T,),
         ``nodes`` (T,n,3) m, ``body_positions`` (T,nb,3), ``body_rotations`` (T,nb,3,3),
         ``markers`` (T,nm,3), ``activations`` (T,nc). ``activations``: name -> constant, callable(t),
         or ``(times, values)`` (piecewise linear).
     ``step_system(model, h=0.01, activations=None) -> StepSystem`` for the inverse solver: at the current
-        state ``solve(rhs)`` (factorised ``M + h D + h^2 K``), ``rhs0`` (rhs with the given activations),
+        state ``solve(rhs)`` (factorised ``A = M + h D + h^2 K``, K taken at ``activations``, default 0),
+        ``rhs0`` (rhs with all controls 0),
         ``unit_forces`` (ndof, nc): ``f(e_j) - f(0)`` per control, ``marker_jacobian`` (3 nm, ndof) so
         that marker velocities = ``J u`` for reduced velocities ``u``; ``velocities(a)`` = next reduced
         velocities for the control vector a (ordered as ``control_names``).

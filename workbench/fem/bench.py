@@ -179,5 +179,19 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"({args.duration / w:.2f}x real time), {1000 * c / n:.1f} ms per step CPU ({args.duration / c:.2f}x real "
           f"time); goal >= 0.2x, aim 1x; {facts[0]} factorisations, {pcg[0]} preconditioned CG iterations; "
           f"max displacement after {args.duration:.2f} s {1000 * disp_dyn:.2f} mm")
+    # lagged tangent: the step matrix is refactorised every 10 steps only
+    walls, cpus, diffs = [], [], []
+    ref_nodes = traj.nodes
+    for _ in range(args.repeats):
+        model = build(mesh, fixed)
+        t0, c0 = time.perf_counter(), time.process_time()
+        traj = forward_simulate(model, {"GG": 0.1}, args.duration, h=args.h, tangent_interval=10)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+        diffs.append(float(np.linalg.norm(traj.nodes - ref_nodes, axis=2).max()))
+    w, c = statistics.median(walls), statistics.median(cpus)
+    print(f"  with tangent_interval=10 (lagged step matrix): {1000 * w / n:.1f} ms per step wall "
+          f"({args.duration / w:.2f}x real time), {1000 * c / n:.1f} ms CPU ({args.duration / c:.2f}x); nodes differ "
+          f"from the per-step tangent run by at most {1e6 * diffs[0]:.1f} um over the run")
     print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     return 0

@@ -65,23 +65,22 @@ def _bulk(j: float, kappa: float, log: bool) -> tuple[float, float, float]:
 
 
 @njit(cache=True)
-def element_kernel(x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarray, coef: np.ndarray,
-                   kappa: np.ndarray, blog: np.ndarray, bulk_mode: int, fptr: np.ndarray, fidx: np.ndarray,
-                   fdir: np.ndarray, fpar: np.ndarray, need_tangent: bool, dofs: np.ndarray, scatter: np.ndarray,
-                   grad: np.ndarray, data: np.ndarray) -> tuple[float, int]:
-    """Adds the elements' energy gradient to grad (3n,) and tangent to the CSR data (nnz,).
+def _element_range(e_start: int, e_stop: int, x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarray,
+                   coef: np.ndarray, kappa: np.ndarray, blog: np.ndarray, bulk_mode: int, fptr: np.ndarray,
+                   fidx: np.ndarray, fdir: np.ndarray, fpar: np.ndarray, need_tangent: bool, energy_out: np.ndarray,
+                   fe_out: np.ndarray, Ke_out: np.ndarray) -> int:
+    """Energy (J), gradient (3k,) and tangent (3k, 3k) of elements e_start..e_stop-1 into the outputs.
 
     coef (m, 5) Mooney-Rivlin coefficients; kappa (m,), blog (m,) bulk term; bulk_mode 0 none, 1 mean
     dilatation, 2 per quadrature point. Fibre families of element e: entries fptr[e]..fptr[e+1] of fidx
     (row of fpar) and fdir (entries, q, 3) unit reference directions; fpar (families, 8) = [activation,
-    sigma_max, lambda_opt, r_star, p1, p2, p3, p4]. dofs (m, 3k) and scatter (m, 9k^2) map into grad and
-    data. Returns (energy J, first element with a non-positive Jacobian, or -1).
+    sigma_max, lambda_opt, r_star, p1, p2, p3, p4]. Returns the first element with a non-positive
+    Jacobian, or -1.
     """
-    m, q, k = G.shape[0], G.shape[1], G.shape[2]
+    q, k = G.shape[1], G.shape[2]
     nk = 3 * k
-    energy_total = 0.0
     maxfam = 1
-    for e in range(m):
+    for e in range(e_start, e_stop):
         maxfam = max(maxfam, fptr[e + 1] - fptr[e])
     fe = np.zeros(nk)
     Ke = np.zeros((nk, nk))
@@ -101,7 +100,7 @@ def element_kernel(x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarra
     DB = np.empty((6, nk))
     dV = np.empty(nk)
     g = np.empty((k, 3))
-    for e in range(m):
+    for e in range(e_start, e_stop):
         V = 0.0
         V0 = 0.0
         Ee = 0.0
@@ -123,7 +122,7 @@ def element_kernel(x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarra
                     F[i, j] = s
             detF = _inv3(F, Fi)
             if detF <= 0.0:
-                return energy_total, e
+                return e
             for i in range(3):
                 for j in range(3):
                     C[i, j] = F[0, i] * F[0, j] + F[1, i] * F[1, j] + F[2, i] * F[2, j]
@@ -224,12 +223,13 @@ def element_kernel(x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarra
                     for i in range(3):
                         g[a, i] = G[e, qq, a, 0] * Fi[0, i] + G[e, qq, a, 1] * Fi[1, i] + G[e, qq, a, 2] * Fi[2, i]
                         dV[3 * a + i] += wd * g[a, i]
-                if need_tangent:
+                if need_tangent:  # accumulate w det(F) g (x) g; the antisymmetrised part is formed per element
                     for a in range(k):
                         for i in range(3):
+                            v = wd * g[a, i]
                             for b in range(k):
                                 for kk in range(3):
-                                    Kv[3 * a + i, 3 * b + kk] += wd * (g[a, i] * g[b, kk] - g[a, kk] * g[b, i])
+                                    Kv[3 * a + i, 3 * b + kk] += v * g[b, kk]
             if not need_tangent:
                 continue
             for c in range(6):
@@ -287,14 +287,14 @@ def element_kernel(x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarra
                         Ke[3 * a + i, 3 * b + i] += s
         if bulk_mode == 1:
             if V <= 0.0:
-                return energy_total, e
+                return e
             u, du, ddu = _bulk(V / V0, kappa[e], blog[e])
             Ee += V0 * u
             for a in range(nk):
                 fe[a] += du * dV[a]
-        energy_total += Ee
+        energy_out[e] = Ee
         for a in range(nk):
-            grad[dofs[e, a]] += fe[a]
+            fe_out[e, a] = fe[a]
         if need_tangent:
             # material and geometric parts were accumulated in the upper triangle
             for r_ in range(nk):
@@ -302,10 +302,49 @@ def element_kernel(x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarra
                     Ke[col, r_] = Ke[r_, col]
             if bulk_mode == 1:
                 Vi = 1.0 / V0
-                for r_ in range(nk):
-                    for col in range(nk):
-                        Ke[r_, col] += du * Kv[r_, col] + ddu * Vi * dV[r_] * dV[col]
+                for a in range(k):
+                    for i in range(3):
+                        for b in range(k):
+                            for kk in range(3):
+                                r_, col = 3 * a + i, 3 * b + kk
+                                d2 = Kv[r_, col] - Kv[3 * a + kk, 3 * b + i]
+                                Ke[r_, col] += du * d2 + ddu * Vi * dV[r_] * dV[col]
             for r_ in range(nk):
                 for col in range(nk):
-                    data[scatter[e, r_ * nk + col]] += Ke[r_, col]
-    return energy_total, -1
+                    Ke_out[e, r_, col] = Ke[r_, col]
+    return -1
+
+
+@njit(cache=True)
+def element_kernel(x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarray, coef: np.ndarray,
+                   kappa: np.ndarray, blog: np.ndarray, bulk_mode: int, fptr: np.ndarray, fidx: np.ndarray,
+                   fdir: np.ndarray, fpar: np.ndarray, need_tangent: bool, dofs: np.ndarray, scatter: np.ndarray,
+                   grad: np.ndarray, data: np.ndarray) -> tuple[float, int]:
+    """Adds the elements' energy gradient to grad (3n,) and tangent to the CSR data (nnz,).
+
+    coef (m, 5) Mooney-Rivlin coefficients; kappa (m,), blog (m,) bulk term; bulk_mode 0 none, 1 mean
+    dilatation, 2 per quadrature point. Fibre families of element e: entries fptr[e]..fptr[e+1] of fidx
+    (row of fpar) and fdir (entries, q, 3) unit reference directions; fpar (families, 8) = [activation,
+    sigma_max, lambda_opt, r_star, p1, p2, p3, p4]. dofs (m, 3k) and scatter (m, 9k^2) map into grad and
+    data. Returns (energy J, first element with a non-positive Jacobian, or -1).
+    """
+    m, k = G.shape[0], G.shape[2]
+    nk = 3 * k
+    energy = np.zeros(m)
+    fe = np.zeros((m, nk))
+    Ke = np.zeros((m if need_tangent else 0, nk, nk))
+    bad = _element_range(0, m, x, conn, G, wJ, coef, kappa, blog, bulk_mode, fptr, fidx, fdir, fpar,
+                         need_tangent, energy, fe, Ke)
+    if bad >= 0:
+        return 0.0, bad
+    total = 0.0
+    for e in range(m):
+        total += energy[e]
+        for a in range(nk):
+            grad[dofs[e, a]] += fe[e, a]
+    if need_tangent:
+        for e in range(m):
+            for r_ in range(nk):
+                for col in range(nk):
+                    data[scatter[e, r_ * nk + col]] += Ke[e, r_, col]
+    return total, -1

@@ -93,6 +93,11 @@ class ReusedFactorization:
         self.factorizations += 1
         return self._factor
 
+    def factor(self, A: sp.spmatrix) -> Callable[[np.ndarray], np.ndarray]:
+        """Factorises A now and returns its exact direct solver (also kept for later PCG solves)."""
+        self._stale = False
+        return self._refactor(sp.csr_matrix(A))
+
     def solver(self, A: sp.spmatrix, fresh: bool = False) -> Callable[[np.ndarray], np.ndarray]:
         """A function ``b -> x`` with ``A x = b`` to relative residual ``rtol`` (b (ndof,) or (ndof, k))."""
         A = sp.csr_matrix(A)

@@ -20,7 +20,7 @@ from workbench.fem.actuators import BlemkerFibre, ConstantForce, LinearSpring, P
 from workbench.fem.assembly import Assembler, FibreSet, InvertedElementError
 from workbench.fem.elements import CENTRES, QUADRATURE, inside_natural, shape_functions
 from workbench.fem.linear import ReusedFactorization
-from workbench.fem.materials import MooneyRivlin
+from workbench.fem.materials import MooneyRivlin, det3
 from workbench.fem.mesh import CELL_TYPES, Mesh
 from workbench.fem.points import BodyPoint, FixedPoint, Marker, NodePoint, Point
 from workbench.fem.rigid import RigidBody, rotation, skew
@@ -139,6 +139,8 @@ class FEModel:
         self._layout_cache: tuple | None = None
         #: purpose ("static", "dynamic") -> reused factorisation of the system matrix
         self.solver_cache: dict[str, ReusedFactorization] = {}
+        #: (h, layout, solve, age) of the lagged step matrix used by ``step(..., tangent_interval > 1)``
+        self._lagged_step: tuple | None = None
         self._centroids: np.ndarray | None = None
 
     # ------------------------------------------------------------------ structure
@@ -605,6 +607,7 @@ class FEModel:
             force = -(P.T @ grad)
         Mfe = self._fe_mass(P, simple)
         Mr = Mfe
+        Kspring = Kspring if Kspring is not None and Kspring.nnz else None
         mrows: list[np.ndarray] = []
         mcols: list[np.ndarray] = []
         mvals: list[np.ndarray] = []
@@ -670,7 +673,8 @@ class FEModel:
         if mrows:
             Mr = Mr + sp.csr_matrix((np.concatenate(mvals), (np.concatenate(mrows), np.concatenate(mcols))),
                                     shape=(ndof, ndof))
-        return ForceEvaluation(energy, np.asarray(force).ravel(), K, Kfe, sp.csr_matrix(Mr), P, Mfe)
+        return ForceEvaluation(energy, np.asarray(force).ravel(), K, Kfe, Mr if Mr is Mfe else sp.csr_matrix(Mr), P,
+                               Mfe)
 
     def _selection_only(self) -> bool:
         """True when P only selects free node dofs (no node attached to a moving body)."""
@@ -766,7 +770,7 @@ class FEModel:
         """Raises InvertedElementError if any element has a non-positive Jacobian at ``state``."""
         for b in self.assembler.blocks:
             F = self.assembler.deformation_gradients(b, state.x)
-            bad = (np.linalg.det(F) <= 0).any(axis=1)
+            bad = (det3(F) <= 0).any(axis=1)
             if bad.any():
                 raise InvertedElementError(b.elements[bad])
 

@@ -175,31 +175,79 @@ def _system(model: FEModel, h: float, controls: Mapping[str, float]) -> tuple[sp
     assert ev.K is not None and ev.K_fe is not None
     alpha, beta = model.rayleigh
     fg, Dv = model.velocity_forces(model.state)
-    D = alpha * ev.M_fe + beta * ev.K_fe + Dv
-    A = (ev.M + h * D + (h * h) * ev.K).tocsr()
+    if ev.K is ev.K_fe and Dv.nnz == 0 and ev.M is ev.M_fe and model._selection_only():
+        # common case (no moving bodies): A = (h beta + h^2) K + (1 + h alpha) M with M diagonal
+        K = ev.K
+        data = K.data * (h * beta + h * h)
+        data[_diagonal_positions(K)] += (1.0 + h * alpha) * ev.M.diagonal()
+        A = sp.csr_matrix((data, K.indices, K.indptr), shape=K.shape)
+    else:
+        D = alpha * ev.M_fe + beta * ev.K_fe + Dv
+        A = (ev.M + h * D + (h * h) * ev.K).tocsr()
     u = model.reduced_velocity(model.state)
     rhs = ev.M @ u + h * (ev.force + fg)
     return A, rhs, ev
 
 
-def step(model: FEModel, h: float = 0.01, activations: Mapping[str, float] | None = None) -> None:
+_DIAG_CACHE: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _diagonal_positions(A: sp.csr_matrix) -> np.ndarray:
+    """Positions of the diagonal entries in A.data (all must be stored), cached per sparsity pattern."""
+    key = id(A.indptr)
+    hit = _DIAG_CACHE.get(key)
+    if hit is not None and hit[0] is A.indptr:
+        return hit[1]
+    n = A.shape[0]
+    rows = np.repeat(np.arange(n), np.diff(A.indptr))
+    pos = np.flatnonzero(rows == A.indices)
+    if len(pos) != n:
+        raise ConvergenceError("system matrix lacks diagonal entries")
+    if len(_DIAG_CACHE) > 16:
+        _DIAG_CACHE.clear()
+    _DIAG_CACHE[key] = (A.indptr, pos)
+    return pos
+
+
+def step(model: FEModel, h: float = 0.01, activations: Mapping[str, float] | None = None,
+         tangent_interval: int = 1) -> None:
     """One linearised backward-Euler step of length h (s) with the joints; updates ``model.state``.
 
     ``(M + h D + h^2 K) u+ = M u + h f`` with D = alpha M + beta K (Rayleigh, FE part) plus the bodies'
     and axial muscles' damping, f the non-dissipative forces (elastic, muscles, loads, gyroscopic);
     then q+ = q + h u+ (rotations by the exponential map).
+
+    ``tangent_interval`` > 1 keeps the factorised matrix (tangent K, D) for that many steps and only
+    re-evaluates the forces: a linearly implicit Euler step with a lagged Jacobian (still first order;
+    much cheaper per step, slightly different damping). 1 (default) uses the tangent of every step.
     """
     if not h > 0:
         raise InputError(f"must be > 0, got {h}", "h")
+    if tangent_interval < 1:
+        raise InputError(f"must be >= 1, got {tangent_interval}", "tangent_interval")
     ctl = model._checked_controls(activations)
+    lagged = model._lagged_step
     try:
-        A, rhs, _ = _system(model, h, ctl)
+        if tangent_interval > 1 and lagged is not None and lagged[0] == h and lagged[1] is model.layout() \
+                and lagged[3] < tangent_interval:
+            ev = model.evaluate(model.state, ctl, False)
+            u0 = model.reduced_velocity(model.state)
+            rhs = ev.M @ u0 + h * (ev.force + model.velocity_forces(model.state)[0])
+            solve = lagged[2]
+            model._lagged_step = (lagged[0], lagged[1], lagged[2], lagged[3] + 1)
+        else:
+            A, rhs, _ = _system(model, h, ctl)
+            if tangent_interval > 1:
+                solve = model.linear_solver("lagged").factor(A)
+                model._lagged_step = (h, model.layout(), solve, 1)
+            else:
+                solve = model.linear_solver("dynamic").solver(A)
     except InvertedElementError as exc:
         raise ConvergenceError(f"step at t = {model.state.time:.4f} s: {exc}") from exc
     rows = _constraint_rows(model, model.state)
     if rows is not None:
         rows = (rows[0], -rows[1] / h, rows[2])
-    u, _ = solve_constrained(model.linear_solver("dynamic").solver(A), rhs, rows)
+    u, _ = solve_constrained(solve, rhs, rows)
     if not np.isfinite(u).all():
         raise ConvergenceError(f"step at t = {model.state.time:.4f} s: non-finite velocities")
     new = model.displaced(model.state, u, h, set_velocity=True)
@@ -287,10 +335,11 @@ class Trajectory:
 
 
 def forward_simulate(model: FEModel, activations: Mapping[str, ActivationSpec], duration: float,
-                     h: float = 0.01, record_every: int = 1) -> Trajectory:
+                     h: float = 0.01, record_every: int = 1, tangent_interval: int = 1) -> Trajectory:
     """Integrates ``duration`` s in steps of h with activations per control (constant, callable(t) or
     (times, values) piecewise linear; unnamed controls keep 0). Records the start and every
-    ``record_every``-th step. On failure raises ConvergenceError; the model keeps the last good state."""
+    ``record_every``-th step; ``tangent_interval`` as in :func:`step`. On failure raises
+    ConvergenceError; the model keeps the last good state."""
     if not (duration > 0 and h > 0):
         raise InputError("duration and h must be > 0", "duration")
     names = model.control_names
@@ -318,7 +367,7 @@ def forward_simulate(model: FEModel, activations: Mapping[str, ActivationSpec], 
     for k in range(n_steps):
         t = model.state.time + h
         ctl = {n: min(max(_activation_at(spec, t, n), 0.0), 1.0) for n, spec in activations.items()}
-        step(model, h, ctl)
+        step(model, h, ctl, tangent_interval)
         if (k + 1) % record_every == 0 or k == n_steps - 1:
             record(ctl)
     return Trajectory(np.array(times), np.array(nodes), np.array(bp), np.array(bR), np.array(mk),
