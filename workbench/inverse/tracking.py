@@ -132,13 +132,14 @@ class TrackingController:
         The step matrix and the force columns are taken at the previous activations (tangent of the
         activation-dependent stiffening and fibre forces), so u+ = u(a_prev) + Hu (a - a_prev).
         """
-        from workbench.fem.solvers import _factor, _system
+        from workbench.fem.solvers import _system
 
         model = self.model
         base = {n: 0.0 for n in model.control_names}
         base.update({c: float(a) for c, a in zip(self.controls, a_prev)})
         a_mat, rhs, ev = _system(model, self.h, base)
-        solve = _factor(a_mat)
+        # the step matrix changes little between rounds and steps: reuse its factorisation (PCG)
+        solve = model.linear_solver("inverse").solver(a_mat)
         f_prev = ev.force  # type: ignore[attr-defined]
         cols = []
         for c, a in zip(self.controls, a_prev):
