@@ -26,7 +26,7 @@ from server.auth import load_or_create_token, token_matches
 from server.autosave import SeqConflict
 from server.backend import Backend
 from server.models import Problem
-from server.routes import meta, runs, sessions, volumes
+from server.routes import cohorts, meta, runs, sessions, volumes
 from server.settings import Settings
 from workbench.errors import FormatError, InputError, WorkbenchError
 
@@ -137,7 +137,7 @@ def create_app(
             parts.append(f"{loc}: {e.get('msg', 'invalid')}")
         return _problem(422, "; ".join(parts) or "invalid request")
 
-    for r in (meta.router, runs.router, volumes.router, sessions.router):
+    for r in (meta.router, runs.router, volumes.router, sessions.router, cohorts.router):
         app.include_router(r)
 
     def openapi() -> dict[str, Any]:

@@ -14,6 +14,7 @@ from server.kinds import warm_availability
 from server.runner import JobRunner
 from server.settings import Settings
 from server.store import Store
+from workbench.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +54,11 @@ class Backend:
             interrupted = self.store.mark_interrupted()
             if interrupted:
                 log.warning("%d run(s) were interrupted by the previous shutdown; marked 'interrupted'", len(interrupted))
-            executor = make_executor(self.settings.dask_scheduler, self.settings.workers, self.settings.start_method)
+            try:
+                executor = make_executor(self.settings.dask_scheduler, self.settings.workers,
+                                         self.settings.start_method, str(self.root))
+            except OSError as exc:  # an unreachable scheduler: say so, with the address
+                raise InputError(f"cannot reach the Dask scheduler: {exc}", self.settings.dask_scheduler) from None
             self.batch = BatchRunner(self.store, executor, self.runs_dir)
             self.runner.start()
             threading.Thread(target=warm_availability, name="kinds-availability", daemon=True).start()
@@ -64,6 +69,7 @@ class Backend:
         with self._lock:
             if not self._started:
                 return
+            self.runner.begin_stop()
             self.runner.stop()
             if self.batch is not None:
                 self.batch.stop()

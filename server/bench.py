@@ -105,7 +105,8 @@ class ServerProcess:
 @dataclass
 class LoadResult:
     clients: int
-    duration_s: float
+    duration_s: float  #: wall time from the first request to the last answer (load time + drain)
+    load_s: float = 0.0  #: time during which clients started new runs
     requests: int = 0
     errors: list[str] = field(default_factory=list)
     runs_finished: int = 0
@@ -119,7 +120,8 @@ class LoadResult:
     def summary(self) -> dict[str, Any]:
         lat = self.status_latencies_s
         return {
-            "clients": self.clients, "duration_s": round(self.duration_s, 2), "requests": self.requests,
+            "clients": self.clients, "load_s": self.load_s, "duration_s": round(self.duration_s, 2),
+            "requests": self.requests,
             "requests_per_s": round(self.requests / self.duration_s, 1), "errors": len(self.errors),
             "runs_finished": self.runs_finished, "runs_succeeded": self.runs_succeeded,
             "status_calls": len(lat),
@@ -130,10 +132,14 @@ class LoadResult:
         }
 
 
-async def _one_client(url: str, headers: dict[str, str], stop_at: float, poll_s: float, res: LoadResult,
-                      params: dict[str, Any]) -> None:
+def _make_client(url: str, headers: dict[str, str]) -> httpx.AsyncClient:
     transport = httpx.AsyncHTTPTransport(socket_options=NODELAY)
-    async with httpx.AsyncClient(base_url=url, headers=headers, timeout=60.0, transport=transport) as c:
+    return httpx.AsyncClient(base_url=url, headers=headers, timeout=60.0, transport=transport)
+
+
+async def _one_client(c: httpx.AsyncClient, stop_at: float, poll_s: float, res: LoadResult,
+                      params: dict[str, Any]) -> None:
+    async with c:
         while time.monotonic() < stop_at:
             t0 = time.perf_counter()
             try:
@@ -172,15 +178,30 @@ async def _one_client(url: str, headers: dict[str, str], stop_at: float, poll_s:
                     break
 
 
+def warm_up(url: str, headers: dict[str, str], params: dict[str, Any], timeout: float = 60.0) -> None:
+    """One run submitted and waited for, so the figures are those of a server with its workers up."""
+    with httpx.Client(base_url=url, headers=headers, timeout=timeout) as c:
+        run_id = c.post("/runs", json={"kind": "selftest", "params": params}).json()["id"]
+        deadline = time.monotonic() + timeout
+        while c.get(f"/runs/{run_id}").json()["state"] not in FINAL:
+            if time.monotonic() > deadline:
+                raise RuntimeError("the server did not finish the warm-up run")
+            time.sleep(0.05)
+
+
 def run_load(url: str, headers: dict[str, str], clients: int = 50, duration_s: float = 10.0,
              poll_s: float = 0.1, params: dict[str, Any] | None = None) -> LoadResult:
-    """``clients`` concurrent clients submitting and polling selftest runs for ``duration_s``."""
+    """``clients`` concurrent clients submitting and polling selftest runs for ``duration_s``
+    (after one warm-up run)."""
     params = params or {"terms": 2000, "steps": 2}
-    res = LoadResult(clients, duration_s)
+    res = LoadResult(clients, duration_s, load_s=duration_s)
+    warm_up(url, headers, params)
 
     async def main() -> None:
+        # clients are made before the clock starts (making one costs CPU that would count as latency)
+        pool = [_make_client(url, headers) for _ in range(clients)]
         stop_at = time.monotonic() + duration_s
-        await asyncio.gather(*(_one_client(url, headers, stop_at, poll_s, res, params) for _ in range(clients)))
+        await asyncio.gather(*(_one_client(c, stop_at, poll_s, res, params) for c in pool))
 
     t0 = time.monotonic()
     asyncio.run(main())
@@ -207,7 +228,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             with ServerProcess(Path(tmp) / "data", workers=args.workers) as srv:
                 res = run_load(srv.url, srv.headers, args.clients, args.duration, args.poll)
     s = res.summary()
-    print(f"server load test: {s['clients']} clients for {s['duration_s']} s on 127.0.0.1 (poll every {args.poll} s)")  # noqa: T201
+    print(f"server load test: {s['clients']} clients for {s['load_s']} s on 127.0.0.1 (poll every {args.poll} s)")  # noqa: T201
     for k, v in s.items():
         print(f"  {k:<16} {v}")  # noqa: T201
     for e in res.errors[:10]:
@@ -239,7 +260,7 @@ def latency_figure(res: LoadResult, path: Path, poll_s: float) -> None:
     ax.set_xscale("log")
     ax.set_xlabel("latency (ms)")
     ax.set_ylabel("requests")
-    ax.set_title(f"{s['clients']} clients, {s['duration_s']:.0f} s, poll {poll_s} s, {s['errors']} errors", fontsize=10)
+    ax.set_title(f"{s['clients']} clients, {s['load_s']:.0f} s, poll {poll_s} s, {s['errors']} errors", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -143,6 +143,18 @@ class Client:
                 raise TimeoutError(f"run {run_id} still {st['state']} after {timeout} s")
             time.sleep(poll_s)
 
+    # --- cohorts and protocol batches -------------------------------------------------------------------
+    def cohorts(self) -> list[dict[str, Any]]:
+        """``[{"name": ..., "subjects": [{"id": "M01", "group": "male"}, ...]}, ...]``."""
+        return self._request("GET", "/cohorts").json()  # type: ignore[no-any-return]
+
+    def protocol_items(self, cohort: str, **options: Any) -> list[dict[str, Any]]:
+        """Batch items of ``segmentation_registration`` for every ordered within-group pair of ``cohort``
+        (``options``: budget, n_vertices, max_iterations, engine, tag)."""
+        subjects = self._request("GET", f"/cohorts/{cohort}").json()["subjects"]
+        return [{"cohort": cohort, "source": s["id"], "target": t["id"], **options}
+                for t in subjects for s in subjects if s["id"] != t["id"] and s["group"] == t["group"]]
+
     # --- volumes --------------------------------------------------------------------------------------
     def upload_volume(self, path: str | Path, name: str | None = None) -> dict[str, Any]:
         """Streams a volume file (a DICOM series: a .zip of its folder); returns its description."""

@@ -43,8 +43,9 @@ class LocalExecutor:
 
     name = "local"
 
-    def __init__(self, workers: int = 2, start_method: str = "forkserver") -> None:
+    def __init__(self, workers: int = 2, start_method: str = "forkserver", data_dir: str | None = None) -> None:
         self.workers = workers
+        self.data_dir = data_dir
         self._ctx = mp.get_context(start_method)
         self._pool: cf.ProcessPoolExecutor | None = None
         self._lock = threading.Lock()
@@ -62,7 +63,7 @@ class LocalExecutor:
     def submit_item(self, kind: str, params: dict[str, Any]) -> ItemFuture:
         pool = self._get_pool()
         with main_hidden():  # the pool may start a process now
-            return pool.submit(run_item, kind, params)
+            return pool.submit(run_item, kind, params, self.data_dir)
 
     def close(self) -> None:
         with self._lock:
@@ -76,23 +77,25 @@ class DaskExecutor:
 
     name = "dask"
 
-    def __init__(self, address: str, timeout_s: float = 10.0) -> None:
+    def __init__(self, address: str, timeout_s: float = 10.0, data_dir: str | None = None) -> None:
         try:
             from distributed import Client
         except ImportError as exc:  # pragma: no cover - distributed is a dependency
             raise MissingDependencyError("batch runs on Dask need the 'distributed' package") from exc
         self.address = address
+        self.data_dir = data_dir
         self._client = Client(address, timeout=timeout_s, set_as_default=False)
 
     def submit_item(self, kind: str, params: dict[str, Any]) -> ItemFuture:
-        return self._client.submit(run_item, kind, params, pure=False)  # type: ignore[no-any-return]
+        return self._client.submit(run_item, kind, params, self.data_dir, pure=False)  # type: ignore[no-any-return]
 
     def close(self) -> None:
         self._client.close()
 
 
-def make_executor(dask_scheduler: str | None, workers: int, start_method: str = "forkserver") -> Executor:
+def make_executor(dask_scheduler: str | None, workers: int, start_method: str = "forkserver",
+                  data_dir: str | None = None) -> Executor:
     """A :class:`DaskExecutor` when a scheduler address is given, else a :class:`LocalExecutor`."""
     if dask_scheduler:
-        return DaskExecutor(dask_scheduler)
-    return LocalExecutor(workers, start_method)
+        return DaskExecutor(dask_scheduler, data_dir=data_dir)
+    return LocalExecutor(workers, start_method, data_dir)

@@ -56,6 +56,7 @@ class ServerHandle:
         """Stops accepting requests, stops the workers (runs in flight are marked interrupted)."""
         self._server.should_exit = True
         self._thread.join(timeout)
+        self.app.state.backend.stop()
 
     @property
     def running(self) -> bool:
@@ -111,6 +112,7 @@ def start_background(
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     configure_file_log(settings.data_dir)
     app = create_app(settings.data_dir, settings=settings)
+    app.state.backend.start()  # workers and executor first, so that their errors are raised here
     config = uvicorn.Config(app, host=host, port=port, log_level="warning", lifespan="on", access_log=False)
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, name="workbench-backend", daemon=True)
@@ -118,9 +120,11 @@ def start_background(
     deadline = time.monotonic() + start_timeout
     while not server.started:
         if not thread.is_alive():
+            app.state.backend.stop()
             raise RuntimeError(f"the backend failed to start on {host}:{port} (see {settings.data_dir / LOG_FILE})")
         if time.monotonic() > deadline:
             server.should_exit = True
+            app.state.backend.stop()
             raise RuntimeError(f"the backend did not start within {start_timeout} s")
         time.sleep(0.02)
     bound = server.servers[0].sockets[0].getsockname()[1]
@@ -167,11 +171,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         tmp.write_text(str(handle.port))
         os.replace(tmp, args.port_file)
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+
+    def on_term(*_: object) -> None:
+        handle.app.state.backend.runner.begin_stop()  # the workers get the signal too: do not replace them
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_term)
     try:
         while not stop.is_set() and handle.running:
             stop.wait(0.5)
     except KeyboardInterrupt:
-        pass
+        handle.app.state.backend.runner.begin_stop()
     handle.stop()
     return 0

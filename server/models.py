@@ -126,3 +126,13 @@ class LogContentsOut(BaseModel):
     commands: list[dict[str, Any]]
     final: dict[str, Any] | None
     truncated_tail: bool
+
+
+class Subject(BaseModel):
+    id: str
+    group: str
+
+
+class CohortInfo(BaseModel):
+    name: str
+    subjects: list[Subject]

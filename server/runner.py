@@ -76,6 +76,8 @@ class JobRunner:
         self._wake_lock = threading.Lock()
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None
+        self._missing = 0  # workers that could not be restarted yet
+        self._retry_at = 0.0
         self._n_queued = 0
         self._count_lock = threading.Lock()
         self.worker_restarts = 0
@@ -98,6 +100,10 @@ class JobRunner:
     def cancel(self, run_id: str) -> None:
         self._commands.put(("cancel", run_id, None))
         self._wake()
+
+    def begin_stop(self) -> None:
+        """Marks the runner as stopping (safe in a signal handler): dying workers are not replaced."""
+        self._stopping.set()
 
     def worker_pids(self) -> list[int]:
         return [s.process.pid for s in self._slots if s.process.pid is not None]
@@ -157,6 +163,8 @@ class JobRunner:
 
     def _step(self) -> None:
         self._handle_commands()
+        if self._missing and time.monotonic() >= self._retry_at and not self._stopping.is_set():
+            self._respawn_missing()
         self._dispatch()
         objs: list[Any] = [self._wake_r]
         for slot in self._slots:
@@ -271,13 +279,32 @@ class JobRunner:
                     message="worker died",
                 )
             log.warning("worker %s died (%s) while running %s", slot.process.pid, how, slot.run_id)
+        elif self._stopping.is_set():
+            log.info("idle worker %s ended (%s) while stopping", slot.process.pid, how)
         else:
             log.warning("idle worker %s died (%s)", slot.process.pid, how)
         try:
             slot.conn.close()
         except OSError:
             pass
+        self._slots.remove(slot)
         if self._stopping.is_set():
             return
-        self.worker_restarts += 1
-        self._slots[self._slots.index(slot)] = self._spawn(slot.index)
+        self._missing += 1
+        self._respawn_missing()
+
+    def _respawn_missing(self) -> None:
+        """Starts the workers that are missing; on failure retries later (never spins)."""
+        used = {s.index for s in self._slots}
+        free = [i for i in range(self.settings.workers) if i not in used]
+        while self._missing and free:
+            index = free.pop(0)
+            try:
+                slot = self._spawn(index)
+            except Exception as exc:
+                log.warning("could not start a worker (%s); retrying in 2 s", exc)
+                self._retry_at = time.monotonic() + 2.0
+                return
+            self._slots.append(slot)
+            self._missing -= 1
+            self.worker_restarts += 1

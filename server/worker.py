@@ -65,8 +65,16 @@ def _jsonable(value: Any) -> Any:
 
 
 def worker_main(conn: Connection, cancel_event: Any) -> None:
-    """Loop of one worker process (target of ``multiprocessing.Process``)."""
+    """Loop of one worker process (target of ``multiprocessing.Process``).
+
+    Ctrl+C in a terminal reaches the whole process group: workers ignore SIGINT and are stopped by the
+    server instead (they also end when the server's end of the pipe closes).
+    """
+    import signal
+
     from server.kinds import RunCancelled, execute
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     while True:
         try:

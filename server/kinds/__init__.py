@@ -154,6 +154,9 @@ KINDS: dict[str, RunKind] = {
                 ("workbench.segmentation.protocol:run_one", "workbench.segmentation.protocol:plan",
                  "workbench.imaging.phantom:write_cohort"),
                 "segmentation evaluation protocol over a cohort (Dice / MHD tables and plots)"),
+        RunKind("segmentation_registration", P.SegmentationRegistrationParams, "server.kinds.segmentation:registration",
+                ("workbench.segmentation.protocol:run_one", "workbench.imaging.phantom:load_cohort"),
+                "one source -> target registration of the protocol on a cohort of the data folder (batch them)"),
     )
 }
 
@@ -190,8 +193,9 @@ def execute(kind: str, params: dict[str, Any], ctx: RunContext) -> dict[str, Any
 class _ItemContext:
     """Context of one batch item: a temporary artifact folder, no progress, never cancelled."""
 
-    def __init__(self, out_dir: Path) -> None:
+    def __init__(self, out_dir: Path, data_dir: Path | None) -> None:
         self.out_dir = out_dir
+        self.data_dir = data_dir
 
     def progress(self, fraction: float, message: str = "") -> None:
         return None
@@ -200,11 +204,15 @@ class _ItemContext:
         return False
 
 
-def run_item(kind: str, params: dict[str, Any]) -> dict[str, Any]:
+def run_item(kind: str, params: dict[str, Any], data_dir: str | None = None) -> dict[str, Any]:
     """Runs one batch item and returns its JSON result; used by the executors (local pool or Dask).
 
     Files the implementation writes go to a temporary folder that is removed afterwards: batch items
-    return results, not artifacts.
+    return results, not artifacts. ``data_dir`` is the server's data folder (kinds that read cohorts
+    need it; on a Dask cluster it must be mounted at the same path on the workers).
     """
+    from server.worker import _jsonable
+
     with tempfile.TemporaryDirectory(prefix="workbench-item-") as tmp:
-        return execute(kind, params, _ItemContext(Path(tmp)))
+        ctx = _ItemContext(Path(tmp), Path(data_dir) if data_dir else None)
+        return _jsonable(execute(kind, params, ctx))  # type: ignore[no-any-return]

@@ -116,3 +116,32 @@ class SegmentationProtocolParams(_Params):
     budget: int = Field(3, ge=0, le=50, description="simulated expert clicks per registration")
     n_vertices: int = Field(642, ge=42, le=20_000)
     max_iterations: int = Field(150, ge=1, le=2000, description="per automatic stage (init, deform)")
+
+
+class EngineOverrides(_Params):
+    """Engine parameters a registration may change (the protocol's sensitivity sweep)."""
+
+    clusters: int | None = Field(None, ge=1, le=5000)
+    radius_mm: float | None = Field(None, gt=0, le=100, allow_inf_nan=False)
+    search_range: int | None = Field(None, ge=1, le=50)
+    alpha_e: float | None = Field(None, ge=0, le=10, allow_inf_nan=False)
+
+
+class SegmentationRegistrationParams(_Params):
+    """One registration of the protocol: ``source`` onto ``target``, both subjects of the cohort
+    ``<data folder>/cohorts/<cohort>`` (batch many of them to spread a protocol over an executor)."""
+
+    cohort: Name
+    source: Name = Field(..., description="subject id of the source (e.g. 'M01')")
+    target: Name = Field(..., description="subject id of the target")
+    budget: int = Field(3, ge=0, le=50, description="simulated expert clicks")
+    n_vertices: int = Field(642, ge=42, le=20_000)
+    max_iterations: int = Field(150, ge=1, le=2000, description="per automatic stage (init, deform)")
+    engine: EngineOverrides = Field(default_factory=lambda: EngineOverrides.model_validate({}))
+    tag: Annotated[str, Field(max_length=64)] = "main"
+
+    @model_validator(mode="after")
+    def _distinct(self) -> SegmentationRegistrationParams:
+        if self.source == self.target:
+            raise ValueError("source and target must be different subjects")
+        return self

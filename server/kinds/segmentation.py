@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from server.kinds.params import SegmentationProtocolParams
+from server.kinds.params import SegmentationProtocolParams, SegmentationRegistrationParams
 from server.names import inside
 from workbench.errors import InputError
 
@@ -26,12 +26,7 @@ def protocol(params: SegmentationProtocolParams, ctx: Any) -> dict[str, Any]:
         ctx.progress(0.0, f"generating {params.n_subjects} phantom subjects")
         cohort = write_cohort(out / "cohort", n_subjects=params.n_subjects, seed=params.seed, workers=1)
     else:
-        data_dir = getattr(ctx, "data_dir", None)
-        if data_dir is None:
-            raise InputError("a named cohort needs the server's data folder (not available in batch items)", "cohort")
-        cohort = inside(Path(data_dir), "cohorts", params.cohort)
-        if not (cohort / "cohort.json").is_file():
-            raise InputError(f"no cohort named {params.cohort!r} in the data folder's cohorts/", "cohort")
+        cohort = cohort_dir(getattr(ctx, "data_dir", None), params.cohort)
     tasks = P.plan(cohort, quick=params.quick, cache_dir=str(out / "cache"), sweep=params.sweep, budget=params.budget)
     if not tasks:
         raise InputError("the cohort gives no source/target pairs (need two subjects in a group)", "cohort")
@@ -56,3 +51,42 @@ def protocol(params: SegmentationProtocolParams, ctx: Any) -> dict[str, Any]:
         raise InputError(f"all {len(results)} registrations failed; first: {failed[0]['error']}", "segmentation_protocol")
     ctx.progress(1.0, "done")
     return {"runs": len(results), "failed": len(failed), "summary": summary}
+
+
+def cohort_dir(data_dir: Path | None, name: str) -> Path:
+    """``<data_dir>/cohorts/<name>`` (checked to hold a cohort.json)."""
+    if data_dir is None:
+        raise InputError("a named cohort needs the server's data folder", "cohort")
+    folder = inside(Path(data_dir), "cohorts", name)
+    if not (folder / "cohort.json").is_file():
+        raise InputError(f"no cohort named {name!r} in the data folder's cohorts/", "cohort")
+    return folder
+
+
+def registration(params: SegmentationRegistrationParams, ctx: Any) -> dict[str, Any]:
+    """One source -> target registration of the protocol (:func:`workbench.segmentation.protocol.run_one`)."""
+    from workbench.imaging.phantom import load_cohort
+    from workbench.segmentation import protocol as P
+
+    data_dir = getattr(ctx, "data_dir", None)
+    folder = cohort_dir(data_dir, params.cohort)
+    entries = {e.id: e for e in load_cohort(folder)}
+    for role in ("source", "target"):
+        if getattr(params, role) not in entries:
+            raise InputError(f"cohort {params.cohort!r} has no subject {getattr(params, role)!r}; "
+                             f"subjects: {', '.join(sorted(entries))}", role)
+    src, tgt = entries[params.source], entries[params.target]
+    cache = inside(Path(data_dir), "cache", params.cohort)  # type: ignore[arg-type]
+    cache.mkdir(parents=True, exist_ok=True)
+    task = {
+        "tag": params.tag, "group": tgt.group,
+        "source": {"id": src.id, "image": str(src.image), "surface": str(src.surface)},
+        "target": {"id": tgt.id, "image": str(tgt.image), "labels": str(tgt.labels), "surface": str(tgt.surface)},
+        "budget": params.budget, "n_vertices": params.n_vertices, "init_iterations": params.max_iterations,
+        "deform_iterations": params.max_iterations, "cache_dir": str(cache),
+        "engine": params.engine.model_dump(exclude_none=True),
+    }
+    ctx.progress(0.05, f"{src.id} -> {tgt.id}")
+    out = P.run_one(task)
+    ctx.progress(1.0, "done")
+    return out

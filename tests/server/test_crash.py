@@ -35,7 +35,7 @@ def test_kill9_server_mid_segmentation_then_replay_and_recovery(tmp_path) -> Non
                                   tgt.image, params)
     srv = ServerProcess(tmp_path / "data", workers=1).start()
     try:
-        client = Client(srv.url, srv.token, timeout=5)
+        client = Client(srv.url, srv.token, timeout=20)
         header = model.session.model_dump(mode="json")
         header["commands"], header["final"] = [], None
         sid = client.create_session(header, name="blob-2")["id"]

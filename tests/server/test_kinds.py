@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import time
 
 import numpy as np
 import pytest
@@ -21,10 +22,10 @@ def test_forward_run_equals_one_direct_forward_simulate(client: Client) -> None:
 
     acts = {"GGP": 0.4, "SL": 0.2}
     rid = client.submit_run("forward", {"activations": acts, "duration_s": 0.03, "step_s": 0.01})
-    fe, _ = build_fe(default_model())  # meanwhile, the same simulation in one call, in this process
-    direct = forward_simulate(fe, acts, 0.03, h=0.01)
-    st = client.wait(rid, timeout=120)
+    st = client.wait(rid, timeout=180)
     assert st["state"] == "succeeded", st
+    fe, _ = build_fe(default_model())  # the same simulation in one call, in this process (after the
+    direct = forward_simulate(fe, acts, 0.03, h=0.01)  # worker's run, so compiled kernels are cached)
     z = np.load(io.BytesIO(client.download(rid, "trajectory.npz")), allow_pickle=False)
     assert np.allclose(z["times"], direct.times, atol=1e-12)
     assert np.allclose(z["nodes"], direct.nodes, rtol=0, atol=1e-9)  # metres: chunking changes nothing
@@ -55,3 +56,45 @@ def test_availability_reports_missing_modules_and_attributes() -> None:
     assert not ok and "workbench.errors:NoSuchThing" in why
     present = RunKind("x3", SelftestParams, "server.kinds.selftest:run", ("workbench.errors:InputError",), "")
     assert present.availability(deep=True) == (True, "")
+
+
+def test_acoustic_synth_helmholtz_and_inverse_cancel_through_workers(client: Client) -> None:
+    """Three domain kinds at once on the two workers: a WAV that parses, Helmholtz ~ quarter-wave,
+    and an inverse run cancelled in the middle (its progress callback honours the cancel)."""
+    for k in ("acoustic_synth", "helmholtz", "inverse"):
+        ok, why = KINDS[k].availability()
+        if not ok:
+            pytest.skip(why)
+    from scipy.io import wavfile
+
+    from workbench.acoustics.chain import C_SOUND
+
+    tube = {"areas_cm2": [3.0] * 8, "total_length_cm": 17.5}
+    inv = client.submit_run("inverse", {"n_frames": 26, "n_markers": 8, "iterations": 1})
+    synth = client.submit_run("acoustic_synth", {"area_function": tube, "duration_s": 0.1, "sample_rate_hz": 16000})
+    # wait until the inverse run reports progress, then cancel it
+    deadline = time.monotonic() + 120
+    while True:
+        st = client.status(inv)
+        if st["progress"] > 0 or st["state"] not in ("queued", "running"):
+            break
+        assert time.monotonic() < deadline, st
+        time.sleep(0.1)
+    assert st["state"] == "running", st
+    client.cancel(inv)
+    helm = client.submit_run("helmholtz", {"area_function": tube, "n_modes": 2, "layers_per_cm": 1.0, "n_rings": 1})
+    st = client.wait(inv, timeout=60)
+    assert st["state"] == "cancelled", st
+    assert 0 < st["progress"] < 1
+
+    st = client.wait(synth, timeout=120)
+    assert st["state"] == "succeeded", st
+    fs, audio = wavfile.read(io.BytesIO(client.download(synth, "vowel.wav")))
+    assert fs == 16000 and audio.dtype == np.int16 and audio.size == st["result"]["samples"] == 1600
+    assert np.abs(audio).max() > 1000  # it is not silence
+
+    st = client.wait(helm, timeout=120)
+    assert st["state"] == "succeeded", st
+    quarter = [(2 * k - 1) * C_SOUND / (4 * 0.175) for k in (1, 2)]
+    assert st["result"]["helmholtz_hz"] == pytest.approx(quarter, rel=0.03)
+    assert st["result"]["webster_hz"] == pytest.approx(quarter, rel=1e-3)

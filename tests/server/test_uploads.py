@@ -159,3 +159,25 @@ def test_dicom_zip_is_converted_and_identifying_tags_never_stored(client: Client
                 raw += gzip.decompress(raw)
             for s in secrets:
                 assert s not in raw, (f, s)
+
+
+def test_nrrd_and_mha_uploads_parse_with_their_spacing(client: Client, tmp_path: Path) -> None:
+    nrrd = pytest.importorskip("nrrd")
+    sitk = pytest.importorskip("SimpleITK")
+    p = tmp_path / "x.nrrd"
+    nrrd.write(str(p), np.ones((4, 5, 6), np.int16),
+               {"space": "right-anterior-superior", "space directions": np.diag([1.0, 2.0, 3.0]), "space origin": [0, 0, 0]})
+    img = sitk.GetImageFromArray(np.zeros((6, 5, 4), np.float32))  # SimpleITK arrays are (k, j, i)
+    img.SetSpacing((0.5, 0.75, 2.0))
+    q = tmp_path / "y.mha"
+    sitk.WriteImage(img, str(q))
+    try:
+        a = client.upload_volume(p)
+    except ServerError as exc:
+        if "reads NIfTI uploads only" in exc.detail:
+            pytest.skip(exc.detail)
+        raise
+    b = client.upload_volume(q)
+    assert (a["format"], a["shape"], a["spacing"]) == ("nrrd", [4, 5, 6], [1.0, 2.0, 3.0])
+    assert (b["format"], b["shape"]) == ("mha", [4, 5, 6])
+    assert b["spacing"] == pytest.approx([0.5, 0.75, 2.0])
