@@ -45,6 +45,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="world point (mm) the slices pass through (default: the tongue's centroid)")
     f.set_defaults(func=_cmd_figure)
 
+    m = sub.add_parser("montage", help="PNG with one slice per subject of a cohort, tongue contour in red")
+    m.add_argument("--cohort", required=True, help="cohort folder")
+    m.add_argument("--out", required=True, help="PNG path")
+    m.add_argument("--axis", default="sagittal", choices=["axial", "coronal", "sagittal"])
+    m.set_defaults(func=_cmd_montage)
+
     v = subparsers.add_parser("volume", help="inspect volumes")
     vsub = v.add_subparsers(dest="volume_command", metavar="ACTION")
     v.set_defaults(func=lambda args: (v.print_help(), 1)[1])
@@ -130,6 +136,16 @@ def _cmd_figure(args: argparse.Namespace) -> int:
              f"3 mm stacks; red = ground-truth tongue surface")
     out = save_subject_figure(image, verts, faces, args.out, args.point, title=title)
     print(f"wrote {out} (subject {entry.id}, seed {desc.get('seed')})")
+    return 0
+
+
+def _cmd_montage(args: argparse.Namespace) -> int:
+    from workbench.imaging.phantom import load_cohort
+    from workbench.imaging.phantom.figure import save_cohort_montage
+
+    entries = load_cohort(args.cohort)
+    out = save_cohort_montage(entries, args.out, axis=args.axis)
+    print(f"wrote {out} ({len(entries)} subjects)")
     return 0
 
 

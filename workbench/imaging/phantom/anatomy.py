@@ -269,7 +269,7 @@ class Oropharynx:
             Tissue("fat", (0.0, -10.0, -20.0), 125.0, self.body),
             Tissue("muscle", (0.0, -10.0, -20.0), 125.0, lambda x, y, z: self.body(x, y, z, self.fat_t)),
             Tissue("fat", (0.0, -10.0, -20.0), 95.0, self.fat_pads),
-            Tissue("parotid_gland", (54.0, -42.0, 6.0), 2 * 54.0 + 26.0, self.parotid),
+            Tissue("parotid_gland", (0.0, -42.0, 6.0), 54.0 + 26.0, self.parotid),
             Tissue("vertebra", (0.0, -64.0, -25.0), 50.0, lambda x, y, z: self.vertebrae(x, y, z, "body")),
             Tissue("disc", (0.0, -64.0, -25.0), 45.0, lambda x, y, z: self.vertebrae(x, y, z, "disc")),
             Tissue("floor_of_mouth", (0.0, 9.0, -35.0), 75.0, self.floor_of_mouth),
@@ -287,9 +287,13 @@ class Oropharynx:
             Tissue("marrow", (0.0, -30.0, -49.0), 40.0, lambda x, y, z: self.hyoid(x, y, z, 1.4)),
             Tissue("teeth", (0.0, 5.0, -8.0), 75.0, self.lower_teeth),
             Tissue("teeth", (0.0, 5.0, 3.0), 60.0, self.upper_teeth),
-            Tissue("tongue", tuple(float(v) for v in self.t_offset + (0.0, 0.0, -10.0)),  # type: ignore[arg-type]
-                   self.tongue_radius(), self.tongue, self.tongue_modulation),
+            Tissue("tongue", self.tongue_centre(), self.tongue_radius(), self.tongue, self.tongue_modulation),
         ]
+
+    def tongue_centre(self) -> tuple[float, float, float]:
+        """Centre (mm, anatomical frame) of the sphere of :meth:`tongue_radius`."""
+        c = self.t_offset + np.array([0.0, 0.0, -10.0])
+        return float(c[0]), float(c[1]), float(c[2])
 
     def tongue_radius(self) -> float:
         """Radius (mm) of a sphere about (offset + (0, 0, -10)) that holds the tongue."""

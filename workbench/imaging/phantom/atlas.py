@@ -9,6 +9,7 @@ thesis' interactive method (about 90 %), the cohort would be too easy.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -34,7 +35,8 @@ def dice(a: np.ndarray, b: np.ndarray) -> float:
     return 1.0 if total == 0 else 2.0 * int(np.logical_and(a, b).sum()) / total
 
 
-def _to_sitk(volume: Volume, dtype: type = np.float32):  # type: ignore[no-untyped-def]
+def _to_sitk(volume: Volume, dtype: type = np.float32) -> Any:
+    """The volume as a SimpleITK image (LPS physical frame, as ITK expects)."""
     import SimpleITK as sitk
 
     img = sitk.GetImageFromArray(np.ascontiguousarray(np.transpose(volume.data, (2, 1, 0))).astype(dtype))

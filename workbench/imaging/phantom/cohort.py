@@ -31,7 +31,13 @@ from typing import Any
 import numpy as np
 
 from workbench.errors import FormatError, InputError
-from workbench.imaging.phantom.subject import DEFAULT_FOV_MM, IN_PLANE_MM, PhantomSubject, generate_subject
+from workbench.imaging.phantom.subject import (
+    DEFAULT_FOV_MM,
+    GENERATOR_VERSION,
+    IN_PLANE_MM,
+    PhantomSubject,
+    generate_subject,
+)
 from workbench.imaging.volume import Volume
 from workbench.types import StrPath
 
@@ -195,7 +201,7 @@ def write_cohort(out_dir: StrPath, n_subjects: int = 18, seed: int = 0, workers:
             with ProcessPoolExecutor(max_workers=n_workers, mp_context=multiprocessing.get_context("spawn")) as pool:
                 entries = list(pool.map(_make_subject, jobs))
         cohort = {"format": COHORT_FORMAT, "version": COHORT_VERSION, "seed": int(seed),
-                  "generator": {"spacing_mm": options["spacing"], "fov_mm": fov,
+                  "generator": {"version": GENERATOR_VERSION, "spacing_mm": options["spacing"], "fov_mm": fov,
                                 "recon_iterations": options["recon_iterations"]},
                   "subjects": entries}
         _write_json(cohort, tmp / "cohort.json")

@@ -80,3 +80,50 @@ def save_subject_figure(image: Volume, vertices: np.ndarray, faces: np.ndarray, 
 
 def _axis_index(name: str) -> int:
     return {"sagittal": 0, "coronal": 1, "axial": 2}[name]
+
+
+def save_cohort_montage(entries: list, path: StrPath, axis: str = "sagittal", dpi: int = 50) -> Path:
+    """Writes a PNG with one ``axis`` slice per subject through its tongue's centroid, contour in red.
+
+    ``entries``: :class:`~workbench.imaging.phantom.cohort.CohortEntry` items (read with the workbench's
+    readers). Shows how tongue, pose, jaw, palate and contrast vary across the cohort.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    from workbench.imaging.io import read_surface, read_volume
+
+    out = Path(path)
+    if not out.parent.is_dir():
+        raise InputError("the folder of the output picture does not exist", out)
+    if not entries:
+        raise InputError("the cohort holds no subjects", "cohort")
+    cols = min(6, len(entries))
+    rows = int(np.ceil(len(entries) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(2.3 * cols, 2.3 * rows), squeeze=False)
+    for ax in axes.ravel():
+        ax.set_axis_off()
+    for ax, e in zip(axes.ravel(), entries):
+        image = read_volume(e.image)
+        v, f = read_surface(e.surface)
+        sl = extract_slice(image, axis, np.mean(v, axis=0))
+        level, width = default_window(image)
+        ax.imshow(sl.image, cmap="gray", vmin=level - width / 2, vmax=level + width / 2, interpolation="nearest")
+        seg = contour_segments(v, f, sl)
+        if len(seg):
+            ax.add_collection(LineCollection(list(seg[:, :, ::-1]), colors="red", linewidths=0.7))
+        ax.set_title(e.id, fontsize=8)
+    fig.suptitle(f"{axis} slices through each tongue's centroid (red: ground truth)", fontsize=9)
+    fig.tight_layout()
+    tmp = out.with_name(f".{out.stem}.tmp.png")
+    try:
+        fig.savefig(tmp, dpi=dpi)
+        tmp.replace(out)
+    finally:
+        plt.close(fig)
+        if tmp.exists():
+            tmp.unlink()
+    return out

@@ -42,8 +42,9 @@ class Grid:
         fov = np.asarray(fov_mm, dtype=np.float64)
         if fov.shape != (3,) or not np.all(fov > 4 * spacing):
             raise InputError(f"field of view must be 3 lengths > 4 voxels, got {fov_mm!r}", "fov_mm")
-        shape = tuple(int(v) for v in np.round(fov / spacing))
-        return cls(shape, float(spacing), tuple(float(c) for c in centre))  # type: ignore[arg-type]
+        shape = [int(v) for v in np.round(fov / spacing)]
+        c = (float(centre[0]), float(centre[1]), float(centre[2]))
+        return cls((shape[0], shape[1], shape[2]), float(spacing), c)
 
     @property
     def origin(self) -> np.ndarray:

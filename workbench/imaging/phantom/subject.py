@@ -17,6 +17,9 @@ from workbench.imaging.volume import Volume
 
 log = logging.getLogger(__name__)
 
+#: Version of the generator: bumped whenever the same (group, seed) would give a different subject.
+GENERATOR_VERSION = 1
+
 #: In-plane resolution, slice thickness and slice spacing of the simulated stacks (mm).
 IN_PLANE_MM = 0.94
 SLICE_THICKNESS_MM = 3.0
@@ -147,6 +150,7 @@ def _description(params: SubjectParameters, grid: render.Grid, verts: np.ndarray
     return {
         "format": "workbench.phantom_subject",
         "version": 1,
+        "generator_version": GENERATOR_VERSION,
         "id": params.subject_id,
         "group": params.group,
         "seed": params.seed,

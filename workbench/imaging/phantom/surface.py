@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import trimesh
 from skimage import measure
 
 from workbench.errors import InputError
+
+log = logging.getLogger(__name__)
 
 
 def surface_from_sdf(d: np.ndarray, origin: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -26,6 +30,10 @@ def surface_from_sdf(d: np.ndarray, origin: np.ndarray, spacing: float) -> tuple
     mesh = trimesh.Trimesh(verts, faces, process=True)
     mesh.update_faces(mesh.nondegenerate_faces())
     mesh.remove_unreferenced_vertices()
+    if not mesh.is_watertight:
+        trimesh.repair.fill_holes(mesh)
+        if not mesh.is_watertight:
+            log.warning("tongue surface is not watertight after hole filling (%d faces)", len(mesh.faces))
     if mesh.volume < 0:
         mesh.invert()
     return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)

@@ -17,6 +17,9 @@ def test_cohort_subject_figure_and_info(tmp_path: Path, capsys) -> None:
     assert main(["phantom", "figure", "--cohort", str(out), "--subject", "F01", "--out", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert 10_000 < png.stat().st_size < 300_000
+    montage = tmp_path / "montage.png"
+    assert main(["phantom", "montage", "--cohort", str(out), "--out", str(montage), "--axis", "coronal"]) == 0
+    assert montage.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     capsys.readouterr()
     assert main(["volume", "info", str(out / "M01" / "labels.nii.gz"), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)

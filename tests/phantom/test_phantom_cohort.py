@@ -139,3 +139,9 @@ def test_load_cohort_errors(two: Path, tmp_path: Path) -> None:
     (bad / "cohort.json").write_text(json.dumps(index))
     with pytest.raises(InputError, match="missing file"):
         load_cohort(bad)
+
+
+def test_an_error_in_a_worker_process_leaves_nothing_behind(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="field of view"):
+        write_cohort(tmp_path / "c", 2, seed=0, workers=2, spacing=3.0, fov_mm=(10.0, 10.0, 10.0))
+    assert list(tmp_path.iterdir()) == []
