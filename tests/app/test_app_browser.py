@@ -65,14 +65,12 @@ def test_segment_in_the_browser_click_undo_save_and_replay(chromium, phantom_fil
         assert bp.wait_for(lambda: state.model is not None and app._mesh is not None, 30.0)
         assert state.target_name == "image.nii.gz" and state.frame.vertices.shape == (2502, 3)
 
-        # deformation mode, then Start, from the Segment tab
+        # deformation mode from the Segment tab
         page.get_by_role("tab", name="Segment").click()
         app.mode.value = "deform"
         app.mode_clusters.value = 120
         page.get_by_role("button", name="Switch mode").click()
         assert bp.wait_for(lambda: state.frame.mode == "deform", 15.0)
-        page.get_by_role("button", name="Start").click()
-        assert bp.wait_for(lambda: state.running, 5.0)
 
         # 2D layout: the browser's camera looks straight along the axial normal
         _snap_and_settle(bp, "axial")
@@ -98,6 +96,9 @@ def test_segment_in_the_browser_click_undo_save_and_replay(chromium, phantom_fil
         d0 = float(np.min(np.linalg.norm(state.frame.vertices - target, axis=1)))
         assert d0 > 1.0
 
+        page.get_by_role("button", name="Start").click()
+        assert bp.wait_for(lambda: state.running, 5.0)
+        page.wait_for_timeout(300)
         n_pushes = len(app.push_log)
         bp.click_world(target)
         assert bp.wait_for(lambda: len(app.clicks) == 1, 5.0)
@@ -144,11 +145,13 @@ def test_screenshot_shows_slices_contour_and_mesh(chromium, phantom_files, tmp_p
         state.start()
         bp.open()
         time.sleep(1.0)
-        # a spring on the axial slice, then let the registration run on
+        # a spring on the axial slice at the ground-truth boundary point farthest from the mesh
         z = float(app.slice_sliders["axial"].value)
-        band = state.frame.vertices[np.abs(state.frame.vertices[:, 2] - z) < 2.0]
-        p = band[np.argmin(band[:, 1])] + np.array([0.0, -3.0, 0.0])
-        p[2] = z
+        truth = state.truth.vertices
+        cand = truth[np.abs(truth[:, 2] - z) < 1.0].copy()
+        cand[:, 2] = z
+        far = np.min(np.linalg.norm(cand[:, None, :] - state.frame.vertices[None, :, :], axis=2), axis=1)
+        p = cand[int(np.argmax(far))]
         app.handle_click(p + np.array([0.0, 0.0, 300.0]), np.array([0.0, 0.0, -1.0])).future.result(10.0)
         bp.page.wait_for_timeout(1500)
         state.pause()

@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import make_app
+from app_helpers import make_app
 
 from workbench.app import slicing
 from workbench.errors import InputError
@@ -252,3 +252,41 @@ def test_export_surface_and_label_map(app, tmp_path):
 
     vol_mm3 = trimesh.Trimesh(app.state.frame.vertices, app._faces).volume
     assert inside.sum() * np.prod(app.state.target.spacing) == pytest.approx(vol_mm3, rel=0.1)
+
+
+def test_drag_spring_in_initialisation_mode(app):
+    vol = app.state.target
+    p = vol.voxel_to_world(np.array([[30.0, 24.0, 20.0]]))[0]
+    app.slice_sliders["axial"].value = float(p[2])
+    app.drag.value = True
+    ev = app.handle_click(*_ray_down_to(p))
+    ev.future.result(10.0)
+    drag = app.state.frame.drag
+    assert drag is not None and np.allclose(drag.point, p) and app.state.frame.springs == ()
+    p2 = vol.voxel_to_world(np.array([[32.0, 24.0, 20.0]]))[0]
+    app.handle_click(*_ray_down_to(p2)).future.result(10.0)
+    assert np.allclose(app.state.frame.drag.point, p2) and app.state.frame.drag.vertex == drag.vertex
+    press(app.release_drag)
+    assert _wait(lambda: app.state.frame.drag is None)
+
+
+def test_autosave_log_replays_to_the_last_command(app):
+    from workbench.sessions.replay import replay
+
+    vol = app.state.target
+    app.state.start()
+    time.sleep(0.3)
+    p = vol.voxel_to_world(np.array([[33.0, 24.0, 20.0]]))[0]
+    app.slice_sliders["axial"].value = float(p[2])
+    app.handle_click(*_ray_down_to(p)).future.result(10.0)
+    time.sleep(0.3)
+    app.state.pause()
+    time.sleep(0.1)
+    app.state.command("set_params", spring_stiffness=0.6)  # the last command, while paused
+    path = app.state.autosave_path
+    assert path is not None and path.suffix == ".jsonl"
+    live = app.state.call(lambda m: (m.vertices, m.iteration)).result(10.0)
+    replayed = replay(path)  # no final record yet: replays up to the last command
+    assert replayed.iteration == live[1]
+    assert np.array_equal(replayed.vertices, live[0])
+    assert [s.id for s in replayed.springs] == [s.id for s in app.state.frame.springs]

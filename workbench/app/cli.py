@@ -27,6 +27,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"generated cohort folder offered as examples (default {DEFAULT_COHORT} if present)",
     )
     p.add_argument("--data-dir", default=None, help="folder for the backend's data and the app's saved files")
+    p.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="required with a --host other than loopback: the browser app itself has no login",
+    )
     p.set_defaults(func=_cmd_serve)
 
 
@@ -39,38 +44,54 @@ def _is_loopback(host: str) -> bool:
         return False
 
 
-def start_api(host: str, port: int, data_dir: Path) -> tuple[object | None, str]:
+def start_api(
+    host: str, port: int, data_dir: Path | None, allow_remote: bool = False
+) -> tuple[object | None, str]:
     """Start the backend's REST API in the background; (handle or None, message for the user)."""
     try:
         from server.main import start_background
     except ImportError as exc:
         return None, f"REST API not started: the backend is not available ({exc})"
     try:
-        handle = start_background(host=host, port=port, data_dir=data_dir)
+        handle = start_background(host=host, port=port, data_dir=data_dir, allow_remote=allow_remote)
     except Exception as exc:  # the UI still starts without the API
         return None, f"REST API not started: {type(exc).__name__}: {exc}"
-    return handle, f"REST API:    {handle.url}  (send the bearer token in the Authorization header)"
+    msg = f"REST API:    {handle.url}  (every call needs the bearer token)"
+    token_file = Path(handle.data_dir) / "token"
+    if getattr(handle, "token_created", False):
+        msg += f"\nAPI token (shown once; stored in {token_file}): {handle.token}"
+    else:
+        msg += f"\nAPI token: in {token_file}"
+    return handle, msg
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
     from workbench.app.view import WorkbenchApp
 
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    data_dir = Path(args.data_dir) if args.data_dir else Path.home() / ".workbench"
-    data_dir.mkdir(parents=True, exist_ok=True)
-    cohort = (
-        Path(args.cohort)
-        if args.cohort
-        else (DEFAULT_COHORT if (DEFAULT_COHORT / "cohort.json").is_file() else None)
-    )
     if not _is_loopback(args.host):
-        print(f"warning: binding {args.host} exposes the browser app to other machines on this network")
-    app = WorkbenchApp(host=args.host, port=args.port, cohort_dir=cohort, work_dir=data_dir / "app")
-    print(f"Browser app: http://{args.host}:{app.port}")
-    api = None
+        if not args.allow_remote:
+            print(
+                f"error: --host {args.host} exposes the app beyond this machine; add --allow-remote to do so"
+            )
+            return 2
+        print(f"warning: the browser app on {args.host} is reachable from the network and has no login")
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    data_dir = Path(args.data_dir) if args.data_dir else None
+    app_dir = (data_dir or Path.home() / ".workbench") / "app"
+    cohort = Path(args.cohort) if args.cohort else None
+    if cohort is None and (DEFAULT_COHORT / "cohort.json").is_file():
+        cohort = DEFAULT_COHORT
+    api, client, message = None, None, "REST API not started (--no-api)"
     if not args.no_api:
-        api, message = start_api(args.host, args.api_port, data_dir / "server")
-        print(message)
+        server_dir = data_dir / "server" if data_dir else None
+        api, message = start_api(args.host, args.api_port, server_dir, allow_remote=args.allow_remote)
+        if api is not None:
+            from server.client import Client
+
+            client = Client(api.url, api.token)  # type: ignore[attr-defined]
+    app = WorkbenchApp(host=args.host, port=args.port, cohort_dir=cohort, work_dir=app_dir, api_client=client)
+    print(f"Browser app: http://{args.host}:{app.port}")
+    print(message)
     if cohort is None:
         print(
             "no cohort found: generate one with `workbench phantom` or pass --cohort, or load a file in the app"
@@ -83,6 +104,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         pass
     finally:
         app.stop()
+        if client is not None:
+            client.close()
         if api is not None:
             api.stop()  # type: ignore[attr-defined]
     return 0

@@ -115,12 +115,6 @@ class SlicePlane:
         return t, p
 
 
-def plane_from_pixel_map(axis: str, pixel_to_world, shape: tuple[int, int]) -> SlicePlane:
-    """Build a :class:`SlicePlane` from any ``pixel_to_world(rows, cols) -> (n, 3)`` of a linear slice."""
-    p = np.asarray(pixel_to_world(np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])), dtype=np.float64)
-    return SlicePlane(axis, p[0], p[1] - p[0], p[2] - p[0], (int(shape[0]), int(shape[1])))
-
-
 def mirror_for_back(image: np.ndarray) -> np.ndarray:
     """The image of the back copy of a slice: columns reversed. (rows, cols, ...) -> same shape."""
     return np.ascontiguousarray(image[:, ::-1])

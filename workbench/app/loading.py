@@ -69,7 +69,19 @@ def _dicom_root(folder: Path) -> Path:
 
 
 def volume_from_upload(name: str, content: bytes) -> Volume:
-    """Read an uploaded volume: NIfTI / NRRD / MHA file, or a zip of one DICOM series (or one such file)."""
+    """Read an uploaded volume: NIfTI / NRRD / MHA file, or a zip of one DICOM series (or one such file).
+
+    Errors name the uploaded file (not the temporary copy).
+    """
+    try:
+        return _volume_from_upload(name, content)
+    except InputError as exc:
+        if exc.source is not None and "workbench-upload-" in exc.source:
+            raise type(exc)(exc.problem, name) from exc
+        raise
+
+
+def _volume_from_upload(name: str, content: bytes) -> Volume:
     if len(content) == 0:
         raise InputError("the uploaded file is empty", name or "upload")
     if len(content) > MAX_UPLOAD_BYTES:

@@ -81,10 +81,16 @@ class WorkbenchState:
     ----------
     max_rate_hz:
         Highest rate at which the engine loop reports vertex arrays (the browser gets at most this).
+    autosave_dir:
+        If given, every model's command log is appended and flushed to ``autosave-<n>.jsonl`` there as
+        the user works (:func:`workbench.sessions.replay` reads it), so a crash loses at most one command.
     """
 
-    def __init__(self, max_rate_hz: float = 60.0) -> None:
+    def __init__(self, max_rate_hz: float = 60.0, autosave_dir: StrPath | None = None) -> None:
         self.max_rate_hz = float(max_rate_hz)
+        #: Folder of the autosave logs (JSON lines, flushed after every command); None = no autosave.
+        self.autosave_dir = Path(autosave_dir) if autosave_dir is not None else None
+        self.autosave_path: Path | None = None
         self.target: Volume | None = None
         self.target_name = ""
         self.target_origin: dict[str, Any] = {}
@@ -195,6 +201,7 @@ class WorkbenchState:
             if self.target_origin:
                 inputs["target"] = dict(self.target_origin)
             model = SegmentationModel(self.source, self.target, self.params, inputs=inputs)
+            self._start_autosave(model)
             self.model = model
             self.loop = EngineLoop(model, on_update=self._on_loop_update(model), max_rate_hz=self.max_rate_hz)
             self._publish_frame(model)
@@ -206,11 +213,22 @@ class WorkbenchState:
 
         with self._lock:
             self._drop_model()
+            self._start_autosave(model)
             self.model = model
             self.params = getattr(model, "params", self.params)
             self.loop = EngineLoop(model, on_update=self._on_loop_update(model), max_rate_hz=self.max_rate_hz)
             self._publish_frame(model)
         self._emit("model")
+
+    def _start_autosave(self, model: Any) -> None:
+        """Start the model's autosave log (before its loop thread runs, so this thread may touch it)."""
+        if self.autosave_dir is None:
+            return
+        self.autosave_dir.mkdir(parents=True, exist_ok=True)
+        n = 1 + sum(1 for _ in self.autosave_dir.glob("autosave-*.jsonl"))
+        path = self.autosave_dir / f"autosave-{n}.jsonl"
+        model.start_autosave(path)
+        self.autosave_path = path
 
     def _drop_model(self) -> None:
         if self.loop is not None:
@@ -218,6 +236,11 @@ class WorkbenchState:
                 self.loop.stop()
             except Exception:
                 log.exception("stopping the engine loop failed")
+        if self.model is not None and self.autosave_path is not None:
+            try:
+                self.model.stop_autosave()  # the loop thread has ended: writes the final state
+            except Exception:
+                log.exception("closing the autosave log failed")
         self.loop = None
         self.model = None
         self.frame = None
@@ -269,7 +292,9 @@ class WorkbenchState:
         """
         return self._submit(name, args)
 
-    def _submit(self, name: str, args: dict[str, Any], on_result: Callable[[Any], None] | None = None) -> Future:
+    def _submit(
+        self, name: str, args: dict[str, Any], on_result: Callable[[Any], None] | None = None
+    ) -> Future:
         loop = self._need_loop()
 
         def run(m: Any) -> Any:

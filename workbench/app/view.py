@@ -68,6 +68,7 @@ class WorkbenchApp:
     host, port: where to serve (127.0.0.1 by default; port 0 picks a free one).
     cohort_dir: folder of a generated cohort offered as examples (``cohort.json``), optional.
     work_dir: folder for saved sessions and exports (a temporary folder if None).
+    api_client: a ``server.client.Client`` of the REST backend; long runs (acoustics) go through it.
     """
 
     def __init__(
@@ -77,8 +78,8 @@ class WorkbenchApp:
         port: int = 8080,
         cohort_dir: str | Path | None = None,
         work_dir: str | Path | None = None,
+        api_client: Any = None,
     ) -> None:
-        self.state = state if state is not None else WorkbenchState()
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self.server.scene.configure_environment_map(hdri=None)
@@ -92,7 +93,11 @@ class WorkbenchApp:
             work_dir = tempfile.mkdtemp(prefix="workbench-app-")
         self.work_dir = Path(work_dir)
         self.work_dir.mkdir(parents=True, exist_ok=True)
+        self.state = state if state is not None else WorkbenchState(autosave_dir=self.work_dir / "autosave")
+        if self.state.autosave_dir is None:
+            self.state.autosave_dir = self.work_dir / "autosave"
         self.cohort_dir = Path(cohort_dir) if cohort_dir is not None else None
+        self.api_client = api_client
         self.examples: list[loading.Example] = (
             loading.cohort_examples(self.cohort_dir) if self.cohort_dir is not None else []
         )
@@ -162,6 +167,8 @@ class WorkbenchApp:
     def _build_gui(self) -> None:
         gui = self.server.gui
         tabs = gui.add_tab_group()
+        #: The app's tab group: further panels add their tabs here (``tabs.add_tab(...)``).
+        self.tabs = tabs
         with tabs.add_tab("Load", icon=viser.Icon.FOLDER):
             self._build_load_tab()
         with tabs.add_tab("Segment", icon=viser.Icon.PLAYER_PLAY):
@@ -172,6 +179,10 @@ class WorkbenchApp:
             self._build_metrics_tab()
         with tabs.add_tab("Session", icon=viser.Icon.DEVICE_FLOPPY):
             self._build_session_tab()
+        with tabs.add_tab("Acoustics", icon=viser.Icon.WAVE_SINE):
+            from workbench.app.acoustics_panel import AcousticsPanel
+
+            self.acoustics = AcousticsPanel(self.server, self.api_client, self.notify)
         self.status = gui.add_markdown("No image loaded.")
         undo_cmd = gui.add_command("Undo", hotkey="Z", modifier="cmd/ctrl")
         redo_cmd = gui.add_command("Redo", hotkey="Y", modifier="cmd/ctrl")
@@ -189,14 +200,18 @@ class WorkbenchApp:
         self.load_example_button = gui.add_button("Load example", disabled=not self.examples)
         self.load_example_button.on_click(
             lambda ev: self._guarded(
-                lambda: self.load_example(self.example_target.value, self.example_source.value), ev.client
+                lambda: self.load_example(self.example_target.value, self.example_source.value),
+                ev.client,
+                busy="loading the example and building the model",
             )
         )
         gui.add_markdown("**Target image**")
         self.target_path = gui.add_text("Path", initial_value="")
         self.load_path_button = gui.add_button("Load target from path")
         self.load_path_button.on_click(
-            lambda ev: self._guarded(lambda: self.load_target_path(self.target_path.value), ev.client)
+            lambda ev: self._guarded(
+                lambda: self.load_target_path(self.target_path.value), ev.client, busy="reading the image"
+            )
         )
         self.upload_target = gui.add_upload_button("Upload target (NIfTI, NRRD, DICOM zip)")
         self.upload_target.on_upload(
@@ -215,6 +230,7 @@ class WorkbenchApp:
             lambda ev: self._guarded(
                 lambda: self.load_source_paths(self.source_image_path.value, self.source_surface_path.value),
                 ev.client,
+                busy="reading and remeshing the source model",
             )
         )
         self.upload_source_image = gui.add_upload_button("Upload source image")
@@ -316,6 +332,7 @@ class WorkbenchApp:
             ({"label": "iteration"}, {"label": "mean displacement (mm)", "stroke": "#1c7ed6", "width": 2}),
             title="Convergence",
             aspect=1.6,
+            scales={"x": {"time": False}},
         )
         self.accuracy_plot = gui.add_uplot(
             (x, np.array([np.nan, np.nan]), np.array([np.nan, np.nan])),
@@ -326,7 +343,7 @@ class WorkbenchApp:
             ),
             title="Against ground truth",
             aspect=1.6,
-            scales={"dice": {"auto": False, "range": (0.0, 1.0)}, "mm": {"auto": True}},
+            scales={"x": {"time": False}, "dice": {"auto": False, "range": (0.0, 1.0)}, "mm": {"auto": True}},
             axes=({}, {"scale": "dice"}, {"scale": "mm", "side": 1}),
         )
 
@@ -360,8 +377,17 @@ class WorkbenchApp:
             except Exception:
                 log.exception("notification failed")
 
-    def _guarded(self, fn: Any, client: Any = None) -> Any:
-        """Run a GUI action; workbench errors become a notification (state unchanged), not a crash."""
+    def _guarded(self, fn: Any, client: Any = None, busy: str | None = None) -> Any:
+        """Run a GUI action; workbench errors become a notification (state unchanged), not a crash.
+
+        ``busy``: text of a "working" notification shown to the client while the action runs.
+        """
+        note = None
+        if busy is not None and client is not None:
+            try:
+                note = client.add_notification("Working", busy, loading=True, with_close_button=False)
+            except Exception:
+                note = None
         try:
             out = fn()
         except WorkbenchError as exc:
@@ -371,6 +397,9 @@ class WorkbenchApp:
             log.exception("GUI action failed")
             self.notify(client, "Error", f"{type(exc).__name__}: {exc}", error=True)
             return None
+        finally:
+            if note is not None:
+                note.remove()
         if isinstance(out, Future):
             out.add_done_callback(lambda f: self._report_future(f, client))
         return out
