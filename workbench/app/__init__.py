@@ -5,7 +5,8 @@
 - :mod:`workbench.app.view`: :class:`~workbench.app.view.WorkbenchApp`, the viser GUI and scene over a state.
 - :mod:`workbench.app.geometry`: slice placement, click rays, mesh cross-sections, camera poses.
 - :mod:`workbench.app.slicing`, :mod:`workbench.app.loading`, :mod:`workbench.app.publisher`,
-  :mod:`workbench.app.acoustics_panel`, :mod:`workbench.app.wsprobe` (raw websocket client for benchmarks).
+  :mod:`workbench.app.wsprobe` (raw websocket client for benchmarks);
+- :mod:`workbench.app.panels`: the Model (FE modelling, fibre editing), Acoustics and Runs tabs.
 - Commands: ``workbench serve`` (:mod:`~workbench.app.cli`), ``workbench demo`` (:mod:`~workbench.app.demo`),
   ``workbench bench app`` (:mod:`~workbench.app.bench`).
 """

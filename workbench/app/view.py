@@ -144,6 +144,9 @@ class WorkbenchApp:
 
     def stop(self) -> None:
         """Stop the engine loop, the publishers and the server."""
+        panels = getattr(self, "panels", None)
+        if panels is not None:
+            panels.close()
         self.state.close()
         self._publisher.close()
         self._metrics_publisher.close()
@@ -179,10 +182,10 @@ class WorkbenchApp:
             self._build_metrics_tab()
         with tabs.add_tab("Session", icon=viser.Icon.DEVICE_FLOPPY):
             self._build_session_tab()
-        with tabs.add_tab("Acoustics", icon=viser.Icon.WAVE_SINE):
-            from workbench.app.acoustics_panel import AcousticsPanel
+        # FE modelling, acoustics and backend runs (workbench.app.panels)
+        from workbench.app.panels import install_panels
 
-            self.acoustics = AcousticsPanel(self.server, self.api_client, self.notify)
+        self.panels = install_panels(self, tabs)
         self.status = gui.add_markdown("No image loaded.")
         undo_cmd = gui.add_command("Undo", hotkey="Z", modifier="cmd/ctrl")
         redo_cmd = gui.add_command("Redo", hotkey="Y", modifier="cmd/ctrl")
