@@ -321,24 +321,32 @@ def repair_mesh(
 ) -> tuple[Mesh, int]:
     """Restore positive corner Jacobians, then Jacobian ratios >= ``jr_min``, with bounded node motion.
 
-    Each step moves the nodes along the energy gradient, scaled so no node moves more than ``max_step``
-    (mesh units; 0.1 mm for tongue meshes), and is kept only if the energy increases. At most
-    ``max_steps`` steps in all. Returns the repaired mesh and the number of steps taken.
+    The repair is local: only the nodes of elements that need it move, and the energy is summed over the
+    elements around those nodes (so well-shaped elements elsewhere are left alone, and the neighbours of a
+    repaired element resist being spoiled). Each step moves along the energy gradient, scaled so no node
+    moves more than ``max_step`` (mesh units; 0.1 mm for tongue meshes), and is kept only if the energy
+    increases. At most ``max_steps`` steps in all. Returns the repaired mesh and the number of steps.
     """
     x = mesh.nodes.copy()
     free = np.ones(len(x), dtype=bool) if fixed is None else ~np.asarray(fixed, dtype=bool)
-    # element size scale so that the corner Jacobians are O(1)
     ext = np.ptp(x, axis=0).max() if len(x) else 1.0
-    n_el = max(mesh.n_elements, 1)
-    scale = float((ext**3) / n_el)
+    scale = float((ext**3) / max(mesh.n_elements, 1))  # element size scale: corner Jacobians O(1)
     steps = 0
     for mode in ("R", "Q"):
         while steps < max_steps:
-            bad = _needs_repair(mesh.with_nodes(x), mode, jr_min)
-            if bad == 0:
+            bad = _bad_elements(mesh.with_nodes(x), mode, jr_min)
+            if not any(len(v) for v in bad.values()):
                 break
-            e0, g = _energy_gradient(x, mesh.cells, mode, k, jr_min, scale)
-            g[~free] = 0.0
+            movable = np.zeros(len(x), dtype=bool)
+            for t, idx in bad.items():
+                movable[mesh.cells[t][idx].ravel()] = True
+            movable &= free
+            if not movable.any():
+                break
+            local = {t: c[movable[c].any(axis=1)] for t, c in mesh.cells.items()}
+            local = {t: c for t, c in local.items() if len(c)}
+            e0, g = _energy_gradient(x, local, mode, k, jr_min, scale)
+            g[~movable] = 0.0
             gmax = np.linalg.norm(g, axis=1).max()
             if gmax <= 0:
                 break
@@ -346,8 +354,8 @@ def repair_mesh(
             accepted = False
             for frac in (1.0, 0.5, 0.25, 0.125):
                 cand = x + frac * step
-                e1, _ = _energy_gradient(cand, mesh.cells, mode, k, jr_min, scale)
-                if e1 > e0:
+                e1, _ = _energy_gradient(cand, local, mode, k, jr_min, scale)
+                if e1 > e0 and (mode == "R" or _count_inverted(mesh.with_nodes(cand)) == 0):
                     x = cand
                     accepted = True
                     break
@@ -357,7 +365,14 @@ def repair_mesh(
     return mesh.with_nodes(x), steps
 
 
-def _needs_repair(mesh: Mesh, mode: str, jr_min: float) -> int:
-    if mode == "R":
-        return _count_inverted(mesh)
-    return int(sum(np.sum(jacobian_ratio(mesh.nodes, c, t) < jr_min) for t, c in mesh.cells.items() if t != "tet4"))
+def _bad_elements(mesh: Mesh, mode: str, jr_min: float) -> dict[str, np.ndarray]:
+    """Element type -> indices of elements that need repair (inverted, or JR below ``jr_min``)."""
+    from workbench.meshing.quality import corner_jacobians
+
+    out = {}
+    for t, c in mesh.cells.items():
+        if mode == "R":
+            out[t] = np.flatnonzero(corner_jacobians(mesh.nodes, c, t).min(axis=1) <= 0)
+        elif t != "tet4":
+            out[t] = np.flatnonzero(jacobian_ratio(mesh.nodes, c, t) < jr_min)
+    return out
