@@ -364,8 +364,19 @@ class _Topology:
                 worst0 = worst0[~ok]
         return x
 
-    def smooth(self, x: np.ndarray, fixed: np.ndarray, sweeps: int, min_quality: float) -> np.ndarray:
-        """Smart Laplacian: free nodes move to their neighbours' mean where their worst element improves."""
+    def mean(self, q: np.ndarray, members: np.ndarray) -> np.ndarray:
+        """(len(members),) mean element quality around each node."""
+        inc = self.incidence[members]
+        counts = np.diff(inc.indptr)
+        out = np.zeros(len(members))
+        nz = counts > 0
+        out[nz] = np.add.reduceat(q[inc.indices], inc.indptr[:-1][nz]) / counts[nz]
+        return out
+
+    def smooth(self, x: np.ndarray, fixed: np.ndarray, sweeps: int, min_quality: float,
+               poor: float = 0.2) -> np.ndarray:
+        """Smart Laplacian: a free node moves to its neighbours' mean where its worst element does not get
+        worse and its elements get better on average (or, around a poor element, where the worst improves)."""
         x = x.copy()
         free = ~fixed
         for _ in range(sweeps):
@@ -378,7 +389,9 @@ class _Topology:
                 cand = x.copy()
                 cand[members] = np.array([x[self.neighbours[i]].mean(axis=0) for i in members])
                 q_new = self.quality(cand)
-                ok = self.worst(q_new, members) >= self.worst(q_old, members)
+                w_old, w_new = self.worst(q_old, members), self.worst(q_new, members)
+                better_on_average = self.mean(q_new, members) >= self.mean(q_old, members)
+                ok = (w_new >= w_old) & (better_on_average | (w_old < poor))
                 x[members[ok]] = cand[members[ok]]
                 moved += int(ok.sum())
             if moved == 0:
