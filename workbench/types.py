@@ -5,7 +5,6 @@ from __future__ import annotations
 from os import PathLike
 from typing import Any, TypeAlias
 
-import numpy as np
 import numpy.typing as npt
 
 # Array aliases name the intended dtype for readers; the type checker sees any ndarray (numpy's dtype
