@@ -164,3 +164,14 @@ def test_drag_moves_the_surface_in_init_mode(pair):
     m.undo()
     m.undo()
     assert m.drag is None and np.array_equal(m.vertices, x)
+
+
+def test_prealign_finds_the_translation(pair):
+    src, tgt = pair
+    m = SegmentationModel(SourceModel(src.image, src.vertices, src.faces), tgt.image, EngineParams(**SMALL))
+    t = np.asarray(m.apply("prealign", range_mm=6.0, step_mm=2.0))
+    true = tgt.vertices.mean(axis=0) - src.vertices.mean(axis=0)
+    assert np.all(np.abs(t - true) < 0.75)  # finest lattice step is 0.5 mm
+    assert np.allclose(m.vertices, src.vertices + t)
+    m.undo()
+    assert np.array_equal(m.vertices, src.vertices)

@@ -99,7 +99,6 @@ def test_mismatched_checksum_is_refused(tmp_path, pair):
     with pytest.raises(FormatError, match="does not match"):
         replay(path)
     # a tampered final state is detected
-    doc = json.loads((tmp_path / "s.json").read_text()) if False else json.loads(json.dumps(doc))
     m.save_session(path)
     doc = json.loads(path.read_text())
     doc["final"]["state_sha256"] = "f" * 64

@@ -108,11 +108,20 @@ def cmd_segment(args: argparse.Namespace) -> int:
 
 
 def cmd_protocol(args: argparse.Namespace) -> int:
-    from workbench.segmentation.protocol import run_protocol
+    from workbench.segmentation.protocol import report, run_protocol
 
-    res = run_protocol(args.cohort, args.out, workers=args.workers, quick=args.quick, sweep=not args.no_sweep,
-                       budget=args.budget, figures_dir=args.figures)
+    if args.report:
+        res = report(args.out, args.figures)
+        res["wall_seconds"] = float("nan")
+    else:
+        if not args.cohort:
+            raise InputError("--cohort is required (unless --report)", "--cohort")
+        res = run_protocol(args.cohort, args.out, workers=args.workers, quick=args.quick,
+                           sweep=not args.no_sweep, budget=args.budget, figures_dir=args.figures,
+                           sweep_pairs=args.sweep_pairs, curve=not args.no_curve, subjects=args.subjects)
     print(f"{res['runs']} runs ({res['failed']} failed) in {res['wall_seconds']:.0f} s; tables in {res['out']}")
+    if not res["summary"]:
+        print("no completed main runs")
     print(f"{'group':<8} {'runs':>4}  {'Dice before (%)':>16}  {'MHD before (mm)':>16}  {'Dice after (%)':>15}  "
           f"{'MHD after (mm)':>15}  clicks")
     for r in res["summary"]:
@@ -144,13 +153,18 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser("protocol", help="evaluation protocols on a cohort")
     sub = p.add_subparsers(dest="protocol", metavar="NAME", required=True)
     q = sub.add_parser("segmentation", help="thesis 3.2 study: within-group pairs, oracle clicks, sensitivity sweep")
-    q.add_argument("--cohort", required=True, help="cohort folder with cohort.json")
+    q.add_argument("--cohort", help="cohort folder with cohort.json")
     q.add_argument("--out", default="protocol-segmentation", help="output folder for tables and figures")
     q.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     q.add_argument("--quick", action="store_true", help="3 subjects per group and a short sweep")
     q.add_argument("--no-sweep", action="store_true", help="skip the sensitivity sweep")
     q.add_argument("--budget", type=int, default=10, help="oracle click budget per run")
     q.add_argument("--figures", default=None, help="folder for the PNG figures (default: --out)")
+    q.add_argument("--sweep-pairs", type=int, default=8, help="source/target pairs per sweep value")
+    q.add_argument("--subjects", type=int, default=None, help="use only the first N subjects of each group")
+    q.add_argument("--report", action="store_true",
+                   help="only write tables and figures from --out's runs.jsonl (e.g. of an interrupted run)")
+    q.add_argument("--no-curve", action="store_true", help="measure only before and after the clicks (faster)")
     q.set_defaults(func=cmd_protocol)
 
 

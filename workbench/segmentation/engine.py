@@ -92,6 +92,11 @@ class RunArgs(_Strict):
     iterations: int = Field(ge=1, le=1_000_000)
 
 
+class PrealignArgs(_Strict):
+    range_mm: float = Field(default=15.0, gt=0, le=100)
+    step_mm: float = Field(default=5.0, gt=0)
+
+
 class ConvergeArgs(_Strict):
     max_iterations: int | None = Field(default=None, ge=1, le=1_000_000)
     tolerance_mm: float | None = Field(default=None, gt=0)
@@ -139,6 +144,7 @@ class SegmentationModel(CommandModel):
         "set_drag": CommandSpec("set_drag", SetDragArgs, "_cmd_set_drag", coalesce=True),
         "run": CommandSpec("run", RunArgs, "_cmd_run"),
         "converge": CommandSpec("converge", ConvergeArgs, "_cmd_converge"),
+        "prealign": CommandSpec("prealign", PrealignArgs, "_cmd_prealign"),
     }
 
     def __init__(self, source: SourceModel, target: Volume, params: EngineParams | None = None,
@@ -461,6 +467,18 @@ class SegmentationModel(CommandModel):
             v = self._nearest_vertex(pt)
         self._drag = Drag(tuple(float(c) for c in pt), v)  # type: ignore[arg-type]
 
+    def _cmd_prealign(self, range_mm: float = 15.0, step_mm: float = 5.0) -> list[float]:
+        from workbench.segmentation.prealign import translation_prealign
+
+        nrm = pr.vertex_normals(self._x, self._faces, self._incidence)
+        # the source image is sampled where the surface lies in the source (rest) frame
+        shift = self._x.mean(axis=0) - self._rest.mean(axis=0)
+        t, _ = translation_prealign(self.source.image, self._x - shift, nrm, self.target, range_mm, step_mm)
+        t = t + shift
+        self._x = self._x + (t - shift)
+        self._xr = self._xr + (t - shift)
+        return [float(c) for c in (t - shift)]
+
     def _cmd_run(self, iterations: int) -> int:
         self.step(iterations)
         return iterations
@@ -490,9 +508,13 @@ class SegmentationModel(CommandModel):
     def converge(self, max_iterations: int | None = None, tolerance_mm: float | None = None) -> int:
         return int(self.apply("converge", max_iterations=max_iterations, tolerance_mm=tolerance_mm))
 
-    def auto_register(self, init_iterations: int = 60, deform_iterations: int | None = None) -> int:
-        """Initialisation (rigid) then deformation to convergence; returns the iterations run."""
+    def auto_register(self, init_iterations: int = 60, deform_iterations: int | None = None,
+                      prealign: bool = False) -> int:
+        """[Translation prealignment,] initialisation (rigid) then deformation to convergence; returns the
+        iterations run."""
         start = self._iteration
+        if prealign:
+            self.apply("prealign")
         self.set_mode("init")
         self.converge(max_iterations=init_iterations)
         self.set_mode("deform")

@@ -29,7 +29,10 @@ log = logging.getLogger(__name__)
 
 #: engine parameters of the protocol (the thesis' fixed values, plus the damping and profile settings
 #: tuned on the synthetic cohort; see the README)
-PROTOCOL_ENGINE: dict[str, Any] = {}
+PROTOCOL_ENGINE: dict[str, Any] = {
+    "init_transform": "similarity", "profile_length": 20, "alpha_e": 0.5, "global_blend": 0.1, "min_gain": 0.05,
+    "spring_stiffness": 1.0, "spring_weight": 100.0,
+}
 
 SWEEPS: dict[str, list[Any]] = {
     "clusters": [1, 50, 150, 300, 600],
@@ -77,8 +80,8 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
     """One registration: source -> target, automatic then with oracle clicks.
 
     params: {"source": {"id", "image", "surface"}, "target": {"id", "image", "labels", "surface"},
-    "group", "engine": EngineParams fields, "n_vertices" (2502), "init_iterations" (150),
-    "deform_iterations" (150), "budget" (10), "iterations_per_click" (40), "cache_dir",
+    "group", "engine": EngineParams fields, "n_vertices" (2502), "init_iterations" (60),
+    "deform_iterations" (200), "budget" (10), "iterations_per_click" (40), "cache_dir",
     "session_out" (optional path of a session file to write), "tag" (free text)}.
     Returns the metrics before and after interaction, the clicks' Dice/MHD curve and timings.
     """
@@ -113,8 +116,10 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
 
     initial = measure()
     t0 = time.perf_counter()
+    if params.get("prealign", True):
+        model.apply("prealign")
     model.set_mode("init")
-    n_init = model.converge(max_iterations=int(params.get("init_iterations", 150)))
+    n_init = model.converge(max_iterations=int(params.get("init_iterations", 60)))
     model.set_mode("deform")
     n_def = model.converge(max_iterations=int(params.get("deform_iterations", 150)))
     t_auto = time.perf_counter() - t0
@@ -124,8 +129,10 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
     clicks: list[Any] = []
     if budget > 0:
         oracle = Oracle(tv, tf, target_image, budget=budget)
-        clicks = run_oracle(model, oracle, int(params.get("iterations_per_click", 40)),
-                            after_click=lambda m, c: curve.append(measure()))
+        clicks = run_oracle(model, oracle, int(params.get("iterations_per_click", 30)),
+                            after_click=lambda m, c: curve.append(measure()) if params.get("curve", True) else None)
+        if not params.get("curve", True) and clicks:
+            curve.append(measure())
     after = curve[-1]
     if params.get("session_out"):
         model.save_session(params["session_out"])
@@ -154,7 +161,8 @@ def _entries(cohort_dir: StrPath) -> list[dict[str, Any]]:
 
 
 def plan(cohort_dir: StrPath, quick: bool = False, cache_dir: str | None = None,
-         sweep: bool = True, budget: int = 10) -> list[dict[str, Any]]:
+         sweep: bool = True, budget: int = 10, sweep_pairs: int = 8, curve: bool = True,
+         subjects: int | None = None) -> list[dict[str, Any]]:
     """The protocol's runs: main (every within-group ordered pair, with oracle) and the sweep (a subset
     of pairs, automatic registration only, one parameter varied at a time)."""
     entries = _entries(cohort_dir)
@@ -162,7 +170,9 @@ def plan(cohort_dir: StrPath, quick: bool = False, cache_dir: str | None = None,
     for e in entries:
         groups.setdefault(e["group"], []).append(e)
     if quick:
-        groups = {g: members[:3] for g, members in groups.items()}
+        subjects = min(subjects or 3, 3)
+    if subjects:
+        groups = {g: members[:subjects] for g, members in groups.items()}
     tasks: list[dict[str, Any]] = []
     pairs: list[tuple[str, dict[str, Any], dict[str, Any]]] = []
     for g, members in sorted(groups.items()):
@@ -170,10 +180,20 @@ def plan(cohort_dir: StrPath, quick: bool = False, cache_dir: str | None = None,
             for s in members:
                 if s["id"] != t["id"]:
                     pairs.append((g, s, t))
-    for g, s, t in pairs:
-        tasks.append({"tag": "main", "group": g, "source": s, "target": t, "budget": budget, "cache_dir": cache_dir})
+    # interleave the groups so that a partial run covers both
+    by_group: dict[str, list[tuple[str, dict[str, Any], dict[str, Any]]]] = {}
+    for item in pairs:
+        by_group.setdefault(item[0], []).append(item)
+    longest = max((len(v) for v in by_group.values()), default=0)
+    for i in range(longest):
+        for g in sorted(by_group):
+            if i < len(by_group[g]):
+                _, s, t = by_group[g][i]
+                tasks.append({"tag": "main", "group": g, "source": s, "target": t, "budget": budget,
+                              "cache_dir": cache_dir, "curve": curve})
     if sweep:
-        sub = pairs[:: max(1, len(pairs) // (4 if quick else 12))][: (4 if quick else 12)]
+        k = 4 if quick else sweep_pairs
+        sub = pairs[:: max(1, len(pairs) // k)][:k]
         for name, values in (QUICK_SWEEPS if quick else SWEEPS).items():
             for value in values:
                 for g, s, t in sub:
@@ -195,25 +215,56 @@ def _progress(done: int, total: int, start: float, stream: Any = sys.stderr) -> 
     stream.flush()
 
 
+def task_key(task: dict[str, Any]) -> str:
+    """Identity of a task (tag, pair, engine overrides) for resuming an interrupted protocol."""
+    return json.dumps([task.get("tag"), task["source"].get("id"), task["target"].get("id"),
+                       task.get("engine", {}), task.get("budget")], sort_keys=True)
+
+
 def execute(tasks: list[dict[str, Any]], workers: int | None = None,
-            progress: Callable[[int, int, float], None] | None = _progress) -> list[dict[str, Any]]:
-    """Runs ``tasks`` with :func:`run_one` over a process pool (``workers`` = cores by default), in order."""
+            progress: Callable[[int, int, float], None] | None = _progress,
+            journal: StrPath | None = None) -> list[dict[str, Any]]:
+    """Runs ``tasks`` with :func:`run_one` over a process pool (``workers`` = cores by default).
+
+    journal: a JSON-lines file; each finished run is appended (flushed) as it completes, and runs already
+    in it are not run again (resume after an interruption). Results come back in task order.
+    """
     workers = workers or os.cpu_count() or 1
     start = time.perf_counter()
-    results: list[dict[str, Any] | None] = [None] * len(tasks)
-    if workers == 1:
-        for i, t in enumerate(tasks):
-            results[i] = _safe_run(t)
-            if progress:
-                progress(i + 1, len(tasks), start)
-        return [r for r in results if r is not None]
-    with ProcessPoolExecutor(max_workers=workers) as ex:
-        futs = {ex.submit(_safe_run, t): i for i, t in enumerate(tasks)}
-        for n, fut in enumerate(as_completed(futs), 1):
-            results[futs[fut]] = fut.result()
-            if progress:
-                progress(n, len(tasks), start)
-    return [r for r in results if r is not None]
+    done: dict[str, dict[str, Any]] = {}
+    jpath = Path(journal) if journal else None
+    if jpath is not None and jpath.is_file():
+        for line in jpath.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if "error" not in rec.get("result", {"error": 1}):
+                done[rec["key"]] = rec["result"]
+    todo = [t for t in tasks if task_key(t) not in done]
+    fh = open(jpath, "a") if jpath is not None else None  # noqa: SIM115 - appended as runs finish
+
+    def finish(task: dict[str, Any], result: dict[str, Any], n: int) -> None:
+        done[task_key(task)] = result
+        if fh is not None:
+            fh.write(json.dumps({"key": task_key(task), "result": result}) + "\n")
+            fh.flush()
+        if progress:
+            progress(n, len(todo), start)
+
+    try:
+        if workers == 1:
+            for i, t in enumerate(todo):
+                finish(t, _safe_run(t), i + 1)
+        else:
+            with ProcessPoolExecutor(max_workers=workers) as ex:
+                futs = {ex.submit(_safe_run, t): t for t in todo}
+                for n, fut in enumerate(as_completed(futs), 1):
+                    finish(futs[fut], fut.result(), n)
+    finally:
+        if fh is not None:
+            fh.close()
+    return [done[task_key(t)] for t in tasks if task_key(t) in done]
 
 
 def _safe_run(task: dict[str, Any]) -> dict[str, Any]:
@@ -315,6 +366,7 @@ def plot_results(results: list[dict[str, Any]], out: Path) -> list[Path]:
         fig.savefig(p, dpi=90)
         plt.close(fig)
         written.append(p)
+    if main and max(len(r["curve_dice"]) for r in main) > 2:
         fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))
         for g in groups:
             curves = [r["curve_dice"] for r in main if r["group"] == g]
@@ -361,8 +413,38 @@ def plot_results(results: list[dict[str, Any]], out: Path) -> list[Path]:
     return written
 
 
+def report(out_dir: StrPath, figures_dir: StrPath | None = None) -> dict[str, Any]:
+    """Tables and figures from the journal of a (possibly interrupted) protocol run in ``out_dir``."""
+    out = Path(out_dir)
+    results = []
+    for line in (out / "runs.jsonl").read_text().splitlines():
+        try:
+            results.append(json.loads(line)["result"])
+        except (json.JSONDecodeError, KeyError):
+            continue
+    write_csv(results, out / "runs.csv", SCALARS + [f"param_{k}" for k in SWEEPS])
+    summary = summarise(results)
+    if summary:
+        write_csv(summary, out / "summary.csv", list(summary[0].keys()))
+    sw = sweep_summary(results)
+    if sw:
+        write_csv(sw, out / "sweep.csv", list(sw[0].keys()))
+    figs = plot_results(results, Path(figures_dir) if figures_dir else out)
+    return {"summary": summary, "sweep": sw, "figures": [str(p) for p in figs], "runs": len(results),
+            "failed": sum("error" in r for r in results), "out": str(out)}
+
+
+def replot(results_json: StrPath, figures_dir: StrPath) -> list[Path]:
+    """Redraws the figures from a protocol's results.json."""
+    doc = json.loads(Path(results_json).read_text())
+    out = Path(figures_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    return plot_results(doc["runs"], out)
+
+
 def run_protocol(cohort_dir: StrPath, out_dir: StrPath, workers: int | None = None, quick: bool = False,
                  sweep: bool = True, budget: int = 10, figures_dir: StrPath | None = None,
+                 sweep_pairs: int = 8, curve: bool = True, subjects: int | None = None,
                  progress: Callable[[int, int, float], None] | None = _progress) -> dict[str, Any]:
     """Plans, runs and reports the protocol; writes runs.csv, summary.csv, sweep.csv, results.json and PNGs."""
     cohort = Path(cohort_dir)
@@ -371,10 +453,11 @@ def run_protocol(cohort_dir: StrPath, out_dir: StrPath, workers: int | None = No
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cache = str(out / "cache")
-    tasks = plan(cohort, quick=quick, cache_dir=cache, sweep=sweep, budget=budget)
+    tasks = plan(cohort, quick=quick, cache_dir=cache, sweep=sweep, budget=budget, sweep_pairs=sweep_pairs,
+                 curve=curve, subjects=subjects)
     t0 = time.perf_counter()
     prepare_cache(tasks, workers)
-    results = execute(tasks, workers, progress)
+    results = execute(tasks, workers, progress, journal=out / "runs.jsonl")
     wall = time.perf_counter() - t0
     write_csv(results, out / "runs.csv", SCALARS + [f"param_{k}" for k in SWEEPS])
     summary = summarise(results)

@@ -1,0 +1,78 @@
+"""`workbench segment` on files, and the protocol's per-run function on a tiny cohort-like layout."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from workbench.cli import main
+from workbench.segmentation import metrics as M
+from workbench.segmentation.synthetic import blob_pair
+from workbench.sessions import replay
+
+SMALL = ["--clusters", "40", "--radius-mm", "4", "--profile-length", "20", "--search-range", "3"]
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    from workbench.imaging.io import write_surface, write_volume
+
+    d = tmp_path_factory.mktemp("seg")
+    src, tgt = blob_pair(3)
+    write_volume(src.image, d / "src.nii.gz")
+    write_surface(src.vertices, src.faces, d / "src.ply")
+    write_volume(tgt.image, d / "tgt.nii.gz")
+    write_volume(tgt.labels, d / "tgt_labels.nii.gz")
+    write_surface(tgt.vertices, tgt.faces, d / "tgt.ply")
+    return d, src, tgt
+
+
+def test_segment_writes_outputs_and_prints_metrics(files, capsys):
+    d, src, tgt = files
+    clicks = d / "clicks.json"
+    clicks.write_text(json.dumps({"clicks": [list(map(float, tgt.vertices[5]))]}))
+    out = d / "out"
+    code = main(["segment", "--source-image", str(d / "src.nii.gz"), "--source-surface", str(d / "src.ply"),
+                 "--target", str(d / "tgt.nii.gz"), "--out", str(out), "--n-vertices", "642",
+                 "--clicks", str(clicks), "--ground-truth", str(d / "tgt.ply"), *SMALL])
+    assert code == 0
+    text = capsys.readouterr().out
+    dice = float(text.split("Dice ")[1].split(" %")[0])
+    assert dice > 93.0
+    assert (out / "surface.ply").is_file() and (out / "labels.nii.gz").is_file()
+    from workbench.imaging.io import read_surface, read_volume
+
+    v, f = read_surface(out / "surface.ply")
+    lab = read_volume(out / "labels.nii.gz")
+    assert abs(100 * M.dice(lab, tgt.labels) - dice) < 1.0  # the printed Dice is the label map's
+    model = replay(out / "session.json")
+    assert np.allclose(model.vertices, v, atol=1e-4)  # PLY stores float32
+    assert [c.name for c in model.commands][-1] == "converge"
+
+
+def test_segment_reports_bad_input(files, capsys):
+    d, _, _ = files
+    code = main(["segment", "--source-image", str(d / "src.nii.gz"), "--source-surface", str(d / "src.ply"),
+                 "--target", str(d / "tgt.nii.gz"), "--out", str(d / "bad"), "--clusters", "0"])
+    assert code == 2
+    assert "clusters" in capsys.readouterr().err
+
+
+def test_run_one_returns_metrics(files, tmp_path):
+    from workbench.segmentation.protocol import run_one
+
+    d, _, _ = files
+    res = run_one({
+        "source": {"id": "S", "image": str(d / "src.nii.gz"), "surface": str(d / "src.ply")},
+        "target": {"id": "T", "image": str(d / "tgt.nii.gz"), "labels": str(d / "tgt_labels.nii.gz"),
+                   "surface": str(d / "tgt.ply")},
+        "group": "g", "n_vertices": 642, "budget": 2, "iterations_per_click": 10, "init_iterations": 20,
+        "deform_iterations": 30, "cache_dir": str(tmp_path / "cache"),
+        "engine": {"clusters": 40, "radius_mm": 4.0, "search_range": 3},
+    })
+    assert res["before_dice"] > res["initial_dice"]
+    assert res["clicks"] <= 2 and len(res["curve_dice"]) == res["clicks"] + 1
+    assert 0 < res["after_mhd"] < res["initial_mhd"]
+    assert list((tmp_path / "cache").glob("*.npz"))

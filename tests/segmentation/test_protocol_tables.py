@@ -1,0 +1,77 @@
+"""Protocol bookkeeping: plan, summary statistics, sweep table, figures and resume journal."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from workbench.segmentation import protocol as P
+
+
+def _fake_cohort(tmp_path, n=3):
+    subjects = []
+    for g, prefix in (("male", "M"), ("female", "F")):
+        for i in range(1, n + 1):
+            sid = f"{prefix}{i:02d}"
+            (tmp_path / sid).mkdir()
+            for name in ("image.nii.gz", "labels.nii.gz", "tongue.ply", "subject.json"):
+                (tmp_path / sid / name).write_text("x")
+            subjects.append({"id": sid, "group": g, "image": f"{sid}/image.nii.gz", "labels": f"{sid}/labels.nii.gz",
+                             "surface": f"{sid}/tongue.ply", "description": f"{sid}/subject.json"})
+    (tmp_path / "cohort.json").write_text(json.dumps({"format": "workbench.cohort", "version": 1, "seed": 0,
+                                                      "subjects": subjects}))
+    return tmp_path
+
+
+def test_plan_pairs_every_member_with_every_other_within_groups(tmp_path):
+    tasks = P.plan(_fake_cohort(tmp_path), sweep=True, sweep_pairs=2)
+    main = [t for t in tasks if t["tag"] == "main"]
+    assert len(main) == 2 * 3 * 2  # (3 x 2) ordered pairs per group
+    assert all(t["source"]["id"] != t["target"]["id"] and t["source"]["id"][0] == t["target"]["id"][0] for t in main)
+    assert {t["group"] for t in main[:2]} == {"male", "female"}  # interleaved
+    sweep = [t for t in tasks if t["tag"].startswith("sweep:")]
+    assert len(sweep) == sum(len(v) for v in P.SWEEPS.values()) * 2
+    assert all(t["budget"] == 0 for t in sweep)
+
+
+def _result(group, before, after, tag="main", **extra):
+    return {"tag": tag, "group": group, "source": "a", "target": "b", "initial_dice": 50.0, "initial_mhd": 5.0,
+            "before_dice": before, "before_mhd": 3.0 - before / 100, "before_hd95": 5.0, "before_msd": 1.0,
+            "after_dice": after, "after_mhd": 2.0, "after_hd95": 4.0, "after_msd": 1.0, "clicks": 10,
+            "auto_seconds": 2.0, "total_seconds": 3.0, "curve_dice": [before, after], "curve_mhd": [3.0, 2.0],
+            "iterations": 100, "init_iterations": 20, "deform_iterations": 80, **extra}
+
+
+def test_summary_means_and_sample_sds_and_figures(tmp_path):
+    rs = [_result("male", 80.0, 85.0), _result("male", 84.0, 89.0), _result("female", 90.0, 91.0),
+          _result("male", 0, 0, tag="sweep:clusters", param_clusters=300),
+          _result("male", 70.0, 0, tag="sweep:clusters", param_clusters=1)]
+    rs[3]["before_dice"] = 88.0
+    s = {r["group"]: r for r in P.summarise(rs)}
+    assert s["male"]["runs"] == 2 and np.isclose(s["male"]["before_dice_mean"], 82.0)
+    assert np.isclose(s["male"]["before_dice_sd"], np.std([80.0, 84.0], ddof=1))
+    assert np.isclose(s["all"]["after_dice_mean"], (85 + 89 + 91) / 3)
+    sw = P.sweep_summary(rs)
+    assert [(r["value"], r["dice_mean"]) for r in sw] == [(1, 70.0), (300, 88.0)]
+    figs = P.plot_results(rs, tmp_path)
+    assert {p.name for p in figs} == {"dice_mhd_by_group.png", "sensitivity.png"}
+    assert all(p.stat().st_size < 300_000 for p in figs)
+
+
+def test_journal_resumes_without_rerunning(tmp_path, monkeypatch):
+    calls = []
+
+    def fake_run(task):
+        calls.append(task["target"]["id"])
+        return _result(task["group"], 80.0, 85.0)
+
+    monkeypatch.setattr(P, "_safe_run", fake_run)
+    tasks = [t for t in P.plan(_fake_cohort(tmp_path), sweep=False)]
+    journal = tmp_path / "runs.jsonl"
+    P.execute(tasks[:5], workers=1, progress=None, journal=journal)
+    assert len(calls) == 5
+    out = P.execute(tasks, workers=1, progress=None, journal=journal)
+    assert len(calls) == len(tasks) and len(out) == len(tasks)
+    rep = P.report(tmp_path)
+    assert rep["runs"] == len(tasks) and (tmp_path / "summary.csv").is_file()
