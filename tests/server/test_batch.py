@@ -151,7 +151,11 @@ def test_dask_cluster_gives_the_local_executors_results(local_server: ServerHand
         for ra, rb in zip(a["results"], b["results"]):
             assert ra["ok"] and rb["ok"] and ra["result"].keys() == rb["result"].keys()
             for key, va in ra["result"].items():
-                if key not in TIMING_FIELDS:
+                if key in TIMING_FIELDS:
+                    continue
+                if isinstance(va, str) or va is None:
+                    assert rb["result"][key] == va, key
+                else:
                     assert rb["result"][key] == pytest.approx(va, rel=1e-12, abs=0), key
     if len(local) == 3:  # registrations: the automatic stage improves the overlap of every pair
         for r in local[2]["results"]:
