@@ -107,7 +107,7 @@ def test_serve_refuses_a_public_host_without_allow_remote(capsys):
     from workbench.app.cli import _cmd_serve
 
     args = argparse.Namespace(
-        host="0.0.0.0", port=0, api_port=0, no_api=True, cohort=None, data_dir=None, allow_remote=False
+        host="192.0.2.10", port=0, api_port=0, no_api=True, cohort=None, data_dir=None, allow_remote=False
     )
     assert _cmd_serve(args) == 2
     assert "--allow-remote" in capsys.readouterr().out
