@@ -1,6 +1,6 @@
-"""The ``workbench`` command line.
+"""Oral workbench: MRI segmentation, FE tongue-jaw-hyoid models, inverse and acoustic simulation.
 
-Each domain package contributes its sub-commands through a ``cli`` module with a function
+The ``workbench`` command line. Each domain package contributes its sub-commands through a ``cli`` module with a function
 ``register(subparsers)`` that adds parsers whose ``func`` default takes the parsed arguments and
 returns an exit code. Errors the workbench raises on purpose are printed as one line, exit code 2.
 """
