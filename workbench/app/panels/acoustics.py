@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from workbench.app.panels.base import PanelActions
 from workbench.errors import FormatError, InputError, WorkbenchError
 from workbench.types import FloatArray
 
@@ -203,8 +204,10 @@ def synthesize_local(
     )
 
 
-class AcousticsPanel:
+class AcousticsPanel(PanelActions):
     """The "Acoustics" tab (see the module docstring). ``result`` holds the last :class:`SynthResult`."""
+
+    ACTION = "acoustics action"
 
     TAB = "Acoustics"
 
@@ -251,27 +254,6 @@ class AcousticsPanel:
 
     def _backend_changed(self) -> None:
         self.use_backend.disabled = not (self.backend is not None and self.backend.attached)
-
-    def _notify(self, client: Any, title: str, body: str, error: bool = False) -> None:
-        if error:
-            self.last_error = body
-        notify = getattr(self.app, "notify", None)
-        if notify is not None:
-            notify(client, title, body, error=error)
-
-    def _guard(self, fn: Callable[[], Any], client: Any = None) -> Any:
-        try:
-            out = fn()
-        except WorkbenchError as exc:
-            self._notify(client, "Not done", str(exc), error=True)
-            return None
-        except Exception as exc:
-            log.exception("acoustics action failed")
-            self._notify(client, "Error", f"{type(exc).__name__}: {exc}", error=True)
-            return None
-        if isinstance(out, Future):
-            out.add_done_callback(lambda f: self._report(f, client))
-        return out
 
     def _report(self, fut: Future, client: Any) -> None:
         exc = None if fut.cancelled() else fut.exception()

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from workbench.app.panels.base import PanelActions
 from workbench.errors import InputError, WorkbenchError
 from workbench.fem.mesh import Mesh
 from workbench.meshing.quality import QualityRow
@@ -377,12 +378,14 @@ def subject_pipeline_available() -> bool:
 METHODS = {"registered generic model": "registered", "bounding-box map (fast)": "bbox"}
 
 
-class ModellingPanel:
+class ModellingPanel(PanelActions):
     """The "Model" tab of the browser workbench (see the module docstring).
 
     After :meth:`install`, ``model`` holds the :class:`EditableModel` (None before a build) and
     ``selected`` the picked fibre ``(bundle, index)``. Methods returning a Future run in the worker thread.
     """
+
+    ACTION = "modelling action"
 
     TAB = "Model"
 
@@ -457,27 +460,6 @@ class ModellingPanel:
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
-
-    def _notify(self, client: Any, title: str, body: str, error: bool = False) -> None:
-        if error:
-            self.last_error = body
-        notify = getattr(self.app, "notify", None)
-        if notify is not None:
-            notify(client, title, body, error=error)
-
-    def _guard(self, fn: Callable[[], Any], client: Any = None) -> Any:
-        try:
-            out = fn()
-        except WorkbenchError as exc:
-            self._notify(client, "Not done", str(exc), error=True)
-            return None
-        except Exception as exc:
-            log.exception("modelling action failed")
-            self._notify(client, "Error", f"{type(exc).__name__}: {exc}", error=True)
-            return None
-        if isinstance(out, Future):
-            out.add_done_callback(lambda f: self._report(f, client))
-        return out
 
     def _report(self, fut: Future, client: Any) -> None:
         if fut.cancelled():
