@@ -36,11 +36,13 @@ def test_reference_elements_have_unit_quality():
     sheared = cube.copy()
     sheared[4:, 0] += 1.0  # shear: corner Jacobians stay 1 (volume-preserving), JR = 1
     assert np.allclose(jacobian_ratio(sheared, np.arange(8)[None], "hex8"), 1.0)
-    squashed = cube.copy()
-    squashed[6] = [0.75, 0.75, 0.5]  # one corner pushed in: JR < 1, hand value
-    jr = jacobian_ratio(squashed, np.arange(8)[None], "hex8")[0]
-    j6 = np.linalg.det(np.stack([squashed[5] - squashed[6], squashed[7] - squashed[6], squashed[2] - squashed[6]], 1))
-    assert jr < 1 and np.isclose(jr, min(j6, 1.0) / max(j6, 1.0)) or jr < 1
+    pushed = cube.copy()
+    pushed[6] = [0.9, 0.9, 0.9]  # one corner pushed in
+    # by hand: the corner at node 6 has det((.1,-.9,.1), (-.9,.1,.1), (.1,.1,-.9)) = 0.70, its three
+    # neighbours' corners 0.9, the other four 1 -> JR = 0.7
+    jr = jacobian_ratio(pushed, np.arange(8)[None], "hex8")[0]
+    assert np.isclose(jr, 0.70)
+    assert np.allclose(np.sort(corner_jacobians(pushed, np.arange(8)[None], "hex8")[0]), [0.7, 0.9, 0.9, 0.9, 1, 1, 1, 1])
     regular = np.array([[1, 1, 1], [-1, 1, -1], [1, -1, -1], [-1, -1, 1]], float)
     assert np.isclose(tet_aspect_ratio(regular, np.array([[0, 1, 2, 3]]))[0], 1.0, atol=1e-3)
 

@@ -5,7 +5,7 @@ leaving that node, in the order that makes it positive for a valid element in th
 ``workbench.fem.mesh`` (for the pyramid apex, the four triples of consecutive base edges are used).
 For a hexahedron it is proportional to the trilinear map's Jacobian at that corner.
 Jacobian ratio JR = min / max corner Jacobian of the element (thesis 3.1: 0..1, 1 for a cube).
-Tet aspect ratio AR = (mean squared edge length)^(3/2) / (8.47867 V), 1 for the regular tetrahedron.
+Tet aspect ratio AR = (mean squared edge length)^(3/2) / (6 sqrt(2) V), 1 for the regular tetrahedron.
 """
 
 from __future__ import annotations
@@ -62,12 +62,11 @@ def tet_volumes(nodes: np.ndarray, tets: np.ndarray) -> FloatArray:
 
 
 def tet_aspect_ratio(nodes: np.ndarray, tets: np.ndarray) -> FloatArray:
-    """(m,) float AR = (mean squared edge length)^(3/2) / (8.47867 V); 1 for the regular tetrahedron."""
-    x = np.asarray(nodes, dtype=np.float64)[np.asarray(tets)]
-    pairs = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
-    sq = np.stack([np.sum((x[:, a] - x[:, b]) ** 2, axis=1) for a, b in pairs], axis=1).mean(axis=1)
-    vol = tet_volumes(nodes, tets)
-    return np.divide(sq**1.5, 8.47867 * vol, out=np.full(len(vol), np.inf), where=vol > 0)
+    """(m,) float AR = (mean squared edge length)^(3/2) / (6 sqrt(2) V), 1 for the regular tetrahedron
+    (the FE core's definition; the thesis writes the constant as 8.47867)."""
+    from workbench.fem.quality import tet_aspect_ratio as _fe_tet_aspect_ratio
+
+    return _fe_tet_aspect_ratio(Mesh(np.asarray(nodes, dtype=np.float64), {"tet4": np.asarray(tets)}))
 
 
 def element_volumes(mesh: Mesh) -> FloatArray:
