@@ -197,7 +197,7 @@ def mesh_surface(
     closest, dist, _ = trimesh.proximity.closest_point(tm, nodes[surf_nodes])
     target = nodes.copy()
     target[surf_nodes] = closest
-    topo = _Topology(len(nodes), cells_out)
+    topo = MeshTopology(len(nodes), cells_out)
     for _ in range(projection_rounds):
         nodes = topo.move_valid(nodes, target, surf_nodes, min_quality=min_quality)
         nodes = topo.smooth(nodes, fixed=surf_nodes, sweeps=smoothing_sweeps, min_quality=min_quality)
@@ -286,7 +286,7 @@ def node_neighbours(n_nodes: int, cells: dict[str, np.ndarray]) -> list[np.ndarr
     return [both[splits[i] : splits[i + 1], 1] for i in range(n_nodes)]
 
 
-class _Topology:
+class MeshTopology:
     """Node-element incidence, node neighbours and a colouring of the nodes for parallel local moves.
 
     Nodes of one colour share no element, so moving them all at once changes each element through one
@@ -412,5 +412,5 @@ def smart_laplacian(
     -------
     (n, 3) float smoothed node positions; no node's worst incident scaled Jacobian decreases.
     """
-    topo = _Topology(len(nodes), cells)
+    topo = MeshTopology(len(nodes), cells)
     return topo.smooth(np.asarray(nodes, dtype=np.float64), np.asarray(fixed, dtype=bool), sweeps, 0.0)

@@ -81,7 +81,8 @@ def similarity_from_landmarks(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     return t
 
 
-def _apply(t: np.ndarray, p: np.ndarray) -> np.ndarray:
+def apply_transform(t: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Points (n, 3) mapped by a (4, 4) transform."""
     return p @ t[:3, :3].T + t[:3, 3]
 
 
@@ -123,7 +124,7 @@ def _icp_similarity(src_pts, target, iterations: int = 20) -> np.ndarray:
     for _ in range(iterations):
         q, _, _ = target.nearest.on_surface(p)
         t = similarity_from_landmarks(p, q)
-        p = _apply(t, p)
+        p = apply_transform(t, p)
         total = t @ total
         if np.abs(t - np.eye(4)).max() < 1e-6:
             break
@@ -187,10 +188,10 @@ def register_mesh(
         sim = similarity_from_landmarks(*landmarks)
     else:
         sim = _principal_alignment(x[surf_nodes], _local_faces(tris, surf_nodes), target.vertices, target.faces)
-    x = _apply(sim, x)
+    x = apply_transform(sim, x)
     inc = _icp_similarity(x[surf_nodes], target)
     sim = inc @ sim
-    x = _apply(inc, x)
+    x = apply_transform(inc, x)
     # 2. multi-scale elastic registration
     extent = float(np.max(target.vertices.max(0) - target.vertices.min(0)))
     if spacings is None:

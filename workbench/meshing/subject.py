@@ -45,7 +45,7 @@ from scipy.spatial import cKDTree
 from workbench.anatomy.model import RigidBodySpec, TMJSpec, TongueJawModel
 from workbench.errors import FormatError, InputError
 from workbench.fem.mesh import Mesh
-from workbench.meshing.mixed import MeshingResult, _Topology, mesh_surface, node_neighbours
+from workbench.meshing.mixed import MeshingResult, MeshTopology, mesh_surface, node_neighbours
 from workbench.meshing.quality import (
     QualityRow,
     corner_jacobians,
@@ -53,7 +53,7 @@ from workbench.meshing.quality import (
     jacobian_ratio,
 )
 from workbench.meshing.registration import (
-    _apply,
+    apply_transform,
     register_mesh,
     repair_mesh,
     symmetric_surface_distance,
@@ -218,7 +218,7 @@ def register_generic(
     tv = np.asarray(target_vertices, dtype=np.float64)
     tf = np.asarray(target_faces, dtype=np.int64)
     extent = float(np.max(tv.max(axis=0) - tv.min(axis=0)))
-    topo = _Topology(mesh.n_nodes, mesh.cells)
+    topo = MeshTopology(mesh.n_nodes, mesh.cells)
     movable = np.ones(mesh.n_nodes, dtype=bool)
     current = mesh
     total = np.eye(4)
@@ -231,7 +231,7 @@ def register_generic(
         for it in range(options.iterations):
             res = register_mesh(current, tv, tf, landmarks=landmarks if k == 0 else None, spacings=(spacing,),
                                 iterations=1, smoothness=options.smoothness, repair=False)
-            start = _apply(res.similarity, current.nodes)
+            start = apply_transform(res.similarity, current.nodes)
             total = res.similarity @ total
             moved = topo.move_valid(start, res.mesh.nodes, movable, min_quality=options.min_quality)
             short = np.linalg.norm(moved - res.mesh.nodes, axis=1) > 1e-9 * extent
@@ -348,7 +348,7 @@ def _compact(mesh: Mesh) -> tuple[Mesh, IntArray, IntArray]:
 def _map_body(b: RigidBodySpec, sim_m: np.ndarray, scale: float) -> RigidBodySpec:
     """A rigid body moved by the similarity ``sim_m`` (metres): mass x s^3, inertia x s^5."""
     r = sim_m[:3, :3] / scale
-    return RigidBodySpec(b.name, _apply(sim_m, b.vertices), b.faces, b.mass * scale**3, _apply(sim_m, b.com[None])[0],
+    return RigidBodySpec(b.name, apply_transform(sim_m, b.vertices), b.faces, b.mass * scale**3, apply_transform(sim_m, b.com[None])[0],
                          scale**5 * r @ b.inertia @ r.T, b.fixed)
 
 
@@ -630,7 +630,7 @@ def build_subject_model(
     # FEreg node positions for every generic node (loose ones by the similarity)
     reg_all = np.empty_like(gen_mm.nodes)
     reg_all[used] = reg.mesh.nodes
-    reg_all[loose] = _apply(reg.similarity, gen_mm.nodes[loose])
+    reg_all[loose] = apply_transform(reg.similarity, gen_mm.nodes[loose])
     reg_full = Mesh(reg_all, generic.mesh.cells)
     queue = transfer_bundles(reg_full, generic.bundles, femesh, rule="queue")
     fixed_d = opt.fixed_distance or opt.element_size
@@ -723,11 +723,11 @@ def assemble(
     sim_m[:3, 3] = similarity[:3, 3] * MM
     scale = float(np.cbrt(np.linalg.det(similarity[:3, :3])))
     bodies = tuple(_map_body(b, sim_m, scale) for b in generic.bodies)
-    jaw = tuple(replace(m, origin=_apply(sim_m, m.origin[None])[0], insertion=_apply(sim_m, m.insertion[None])[0],
+    jaw = tuple(replace(m, origin=apply_transform(sim_m, m.origin[None])[0], insertion=apply_transform(sim_m, m.insertion[None])[0],
                         opt_length=m.opt_length * scale, max_length=m.max_length * scale) for m in generic.jaw_muscles)
     tmj = None
     if generic.tmj is not None:
-        tmj = TMJSpec(generic.tmj.body, _apply(sim_m, generic.tmj.condyles), generic.tmj.travel * scale,
+        tmj = TMJSpec(generic.tmj.body, apply_transform(sim_m, generic.tmj.condyles), generic.tmj.travel * scale,
                       generic.tmj.drop * scale, generic.tmj.start_angle, generic.tmj.end_angle)
     gnodes = generic.mesh.nodes
     landmarks = {}
@@ -736,7 +736,7 @@ def assemble(
             gi = int(np.argmin(np.linalg.norm(gnodes - p, axis=1)))
             landmarks[k] = (body, mesh_m.nodes[tree.query(reg_m[gi])[1]])
         else:
-            landmarks[k] = (body, _apply(sim_m, p[None])[0])
+            landmarks[k] = (body, apply_transform(sim_m, p[None])[0])
     contour = np.zeros(0, dtype=np.int64)
     if len(generic.contour_nodes):
         c = tree.query(reg_m[generic.contour_nodes])[1]
