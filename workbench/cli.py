@@ -92,6 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder for demos that write files")
     p.add_argument("--no-browser", action="store_true", help="run headless and exit when done (for scripts)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--with-jaw", action="store_true",
+                   help="inverse demo on the coupled tongue-jaw-hyoid model, jaw muscles too")
     p.set_defaults(func=_cmd_demo)
 
     for modname in COMMAND_MODULES:

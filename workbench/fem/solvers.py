@@ -260,6 +260,29 @@ def step(model: FEModel, h: float = 0.01, activations: Mapping[str, float] | Non
     model.controls = ctl
 
 
+def implicit_step_system(model: FEModel, h: float, activations: Mapping[str, float] | None = None
+                         ) -> tuple[sp.csr_matrix, np.ndarray, object,
+                                    tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
+    """The system :func:`step` solves at the current state, for inverse solvers.
+
+    Returns (A (ndof, ndof), rhs (ndof,), the force evaluation at ``activations``, rows): ``A u+ = rhs +
+    G^T lam`` with the joints' rows = (G (c, ndof), b (c,), unilateral (c,) bool), ``G u+ = b`` or
+    ``G u+ >= b`` (velocity form, scaled by h as :func:`step` does), or None without joints.
+    ``solve_constrained(solver_of_A, rhs, rows)`` then gives the velocities :func:`step` takes.
+    """
+    if not h > 0:
+        raise InputError(f"must be > 0, got {h}", "h")
+    ctl = model._checked_controls(activations)
+    try:
+        A, rhs, ev = _system(model, h, ctl)
+    except InvertedElementError as exc:
+        raise ConvergenceError(f"step at t = {model.state.time:.4f} s: {exc}") from exc
+    rows = _constraint_rows(model, model.state)
+    if rows is not None:
+        rows = (rows[0], -rows[1] / h, rows[2])
+    return A, rhs, ev, rows
+
+
 @dataclass
 class StepSystem:
     """The implicit step at the current state, for inverse solvers (reduced coordinates, ndof).

@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+#: bone landmarks tracked with --with-jaw (as workbench.inverse.run.BONE_POINTS, without importing numpy here)
+BONE_POINTS_DEFAULT = ("lower_incisor", "hyoidRef")
+
 
 def _cmd_synthetic(args: argparse.Namespace) -> int:
     from workbench.inverse.demo import run_demo
@@ -18,7 +21,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     print(f"{'alpha':>8} {'beta':>8} {'track mm':>9} {'RMSE':>7} {'smooth 1/s':>10}")
     for a in args.alphas:
         for b in args.betas:
-            r = run_synthetic(alpha=a, beta=b, seed=args.seed)
+            r = run_synthetic(alpha=a, beta=b, seed=args.seed, with_jaw=args.with_jaw)
             print(f"{a:>8.0e} {b:>8.0e} {r.tracking_mean:>9.3f} {r.activation_rmse:>7.4f} "
                   f"{smoothness(r.result.activations, r.settings['h']):>10.3f}", flush=True)
     return 0
@@ -30,34 +33,49 @@ def _cmd_track(args: argparse.Namespace) -> int:
     from workbench.anatomy.build import build_fe
     from workbench.anatomy.generic import default_model
     from workbench.anatomy.model import load as load_model
-    from workbench.inverse.motion import read_series, read_trajectories_csv
+    from workbench.errors import InputError
+    from workbench.inverse.motion import PointTrajectories, read_series, read_trajectories_csv
     from workbench.inverse.report import (
         plot_activations,
         tracking_table,
         write_activations_csv,
         write_errors_csv,
     )
-    from workbench.inverse.run import TONGUE_EXCITERS
+    from workbench.inverse.run import JAW_EXCITERS, TONGUE_EXCITERS, movable_nodes
     from workbench.inverse.synthetic import default_markers
     from workbench.inverse.tracking import TrackingController
     from workbench.units import MM
 
     model = default_model() if args.model == "builtin" else load_model(args.model)
-    fe, _ = build_fe(model, bones="fixed")
+    fe, hd = build_fe(model, bones="coupled" if args.with_jaw else "fixed")
     nodes_mm = fe.state.x / MM
-    free = ~fe._fixed.any(axis=1)
-    markers = default_markers(nodes_mm, np.flatnonzero((nodes_mm[:, 0] < -1.0) & free), args.markers)
+    markers = default_markers(nodes_mm, np.flatnonzero((nodes_mm[:, 0] < -1.0) & movable_nodes(fe)), args.markers)
     for i in markers:
         fe.add_marker(fe.state.x[i])
+    bone_names = [b for b in args.bone_points.split(",") if b] if args.with_jaw else []
+    rest = hd.landmark_positions(fe)
+    body_points = []
+    for b in bone_names:
+        ref = hd.landmark_refs.get(b)
+        if ref is None or ref[0] != "body":
+            raise InputError(f"{b!r} is not a landmark on a moving bone of the model", "--bone-points")
+        body_points.append((hd.body_names[int(ref[1][0])], rest[b]))
     if args.motion.endswith(".csv"):
+        # the CSV's points: the markers, then the bone points, in that order
         targets = read_trajectories_csv(args.motion, frame_interval=args.frame_interval)
     else:
         series = read_series(args.motion, frame_interval=args.frame_interval)
         series.check(n_frames=args.frames)
-        targets = series.trajectories(nodes_mm[markers], radius=args.radius)
-    controls = args.controls.split(",") if args.controls else list(TONGUE_EXCITERS)
+        pts = np.vstack([nodes_mm[markers], *[rest[b][None] / MM for b in bone_names]])
+        targets = series.trajectories(pts, radius=args.radius)
+        if bone_names:  # bone points: no averaging over the surrounding soft tissue
+            bones = series.trajectories(pts[len(markers):], radius=0.0)
+            targets = PointTrajectories(np.concatenate([targets.positions[:, :len(markers)], bones.positions], axis=1),
+                                        targets.times)
+    default = (*TONGUE_EXCITERS, *JAW_EXCITERS) if args.with_jaw else TONGUE_EXCITERS
+    controls = args.controls.split(",") if args.controls else list(default)
     ctl = TrackingController(fe, targets, controls, alpha=args.alpha, beta=args.beta, h=args.h,
-                             symmetric=args.symmetric)
+                             symmetric=args.symmetric, body_points=body_points, reuse_columns=args.with_jaw)
     from workbench.progress import ProgressBar
 
     bar = ProgressBar()
@@ -81,11 +99,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--alpha", type=float, default=1e-3)
     q.add_argument("--beta", type=float, default=1e-3)
     q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--with-jaw", action="store_true",
+                   help="on the coupled tongue-jaw-hyoid model, with jaw-hyoid muscles among the exciters")
+    q.add_argument("--jaw-exciters", choices=("default", "all"), default="default",
+                   help="with --with-jaw: the six default jaw-hyoid groups or all eleven")
+    q.add_argument("--frames", type=int, default=26, help="frames of the case (26 = the full utterance)")
     q.set_defaults(func=_cmd_synthetic)
     q = isub.add_parser("sweep", help="trade-off of alpha and beta on the synthetic case")
     q.add_argument("--alphas", type=float, nargs="+", default=[1e-4, 1e-3, 1e-2])
     q.add_argument("--betas", type=float, nargs="+", default=[1e-4, 1e-2])
     q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--with-jaw", action="store_true", help="the coupled tongue-jaw-hyoid case")
     q.set_defaults(func=_cmd_sweep)
     q = isub.add_parser("track", help="estimate activations from displacement fields (.npz, .nii.gz) or CSV paths")
     q.add_argument("motion", help="displacement fields relative to frame 1, or point trajectories (CSV, mm)")
@@ -100,4 +124,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--alpha", type=float, default=1e-3)
     q.add_argument("--beta", type=float, default=1e-3)
     q.add_argument("--h", type=float, default=0.01)
+    q.add_argument("--with-jaw", action="store_true",
+                   help="coupled tongue-jaw-hyoid model: mandible and hyoid move, jaw-hyoid muscles are estimated")
+    q.add_argument("--bone-points", default=",".join(BONE_POINTS_DEFAULT),
+                   help="with --with-jaw: bone landmarks tracked too (fields: sampled there; CSV: after the markers)")
     q.set_defaults(func=_cmd_track)

@@ -3,12 +3,16 @@
 A known activation pattern of the bilateral tongue exciters is forward-simulated (backward Euler,
 h = 10 ms) over 26 image frames (TR 36 ms); the tissue motion is sampled as displacement fields
 relative to the first frame on a 2 mm grid with added noise, as a tagged-MRI motion estimator would
-export them. The inverse solver then has to recover the activations from those fields alone.
+export them. The inverse solver then has to recover the activations from those fields alone. On the
+coupled tongue-jaw-hyoid model the pattern may include jaw-hyoid muscles, and points on the bones
+(incisor, hyoid) are recorded as point paths alongside (:func:`simulate_case` ``points``).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.interpolate import LinearNDInterpolator
@@ -65,6 +69,7 @@ class SyntheticCase:
     node_paths: FloatArray  #: (F, n, 3) mm at the frame times
     series: DisplacementSeries  #: noisy displacement fields (mm)
     noise_mm: float
+    point_paths: FloatArray | None = None  #: (F, k, 3) mm of the recorded extra points (e.g. bone landmarks)
 
 
 def fields_from_nodes(rest: np.ndarray, paths: np.ndarray, spacing: float = 2.0, noise: float = 0.0,
@@ -100,8 +105,13 @@ def fields_from_nodes(rest: np.ndarray, paths: np.ndarray, spacing: float = 2.0,
 
 def simulate_case(fe, h: float = 0.01, noise_mm: float = 0.2, seed: int = 0,
                   pattern: dict[str, tuple[float, float, float]] | None = None, n_frames: int = N_FRAMES,
-                  progress=None) -> SyntheticCase:
-    """Forward-simulate the pattern on the FE model ``fe`` (its state advances) and sample the fields."""
+                  progress=None, points: Callable[[Any], np.ndarray] | None = None) -> SyntheticCase:
+    """Forward-simulate the pattern on the FE model ``fe`` (its state advances) and sample the fields.
+
+    ``points(fe)`` -> (k, 3) m, if given, is recorded at every step too (e.g. incisor and hyoid points on
+    the bones, which tagged MRI of the tongue does not cover); their noise-free paths at the frame times
+    are ``point_paths``.
+    """
     from workbench.fem import step
 
     duration = (n_frames - 1) * FRAME_INTERVAL
@@ -114,16 +124,24 @@ def simulate_case(fe, h: float = 0.01, noise_mm: float = 0.2, seed: int = 0,
             raise KeyError(f"the model has no control {k!r}")
     frame_times = np.arange(n_frames) * FRAME_INTERVAL
     x_steps = [fe.state.x.copy()]
+    p_steps = [] if points is None else [np.asarray(points(fe), dtype=np.float64).copy()]
     for n in range(n_steps):
         step(fe, h, {c: float(v[n + 1]) for c, v in truth.items()})
         x_steps.append(fe.state.x.copy())
+        if points is not None:
+            p_steps.append(np.asarray(points(fe), dtype=np.float64).copy())
         if progress is not None:
             progress((n + 1) / n_steps)
     xs = np.asarray(x_steps) / MM  # (S + 1, n, 3) mm
     # node paths at the frame times (linear between the 10 ms steps)
-    paths = np.stack([
-        np.stack([np.interp(frame_times, step_times - t0, xs[:, i, c]) for c in range(3)], -1)
-        for i in range(xs.shape[1])
-    ], axis=1)
+    paths = _at_frames(xs, step_times - t0, frame_times)
     series = fields_from_nodes(xs[0], paths, noise=noise_mm, seed=seed)
-    return SyntheticCase(frame_times, step_times - t0, truth, paths, series, noise_mm)
+    ppaths = None if points is None else _at_frames(np.asarray(p_steps) / MM, step_times - t0, frame_times)
+    return SyntheticCase(frame_times, step_times - t0, truth, paths, series, noise_mm, ppaths)
+
+
+def _at_frames(xs: np.ndarray, step_times: np.ndarray, frame_times: np.ndarray) -> FloatArray:
+    """(F, n, 3) positions at the frame times from (S + 1, n, 3) at the step times (linear in between)."""
+    flat = xs.reshape(len(xs), -1)
+    out = np.stack([np.interp(frame_times, step_times, flat[:, j]) for j in range(flat.shape[1])], axis=1)
+    return out.reshape(len(frame_times), *xs.shape[1:])
