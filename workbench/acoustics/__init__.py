@@ -6,10 +6,14 @@ SI units inside (m, m^2, s, Hz); area-function CSV files in cm and cm^2. Public 
   :func:`vowel_area_function` ("a", "i", "u");
 - synthesis: :func:`synthesize` ``(area_function, duration=0.5, ...) -> (audio (n,), fs, formants (4,))``,
   :func:`simulate` (full result with glottal flow), :func:`write_wav`, :class:`TwoMassGlottis`;
-- formants and spectra: :func:`measure_formants`, :func:`spectrum` ``(audio, fs) -> (freqs, dB)``,
-  :func:`lpc_envelope`, :func:`transfer_function`, :func:`lossless_resonances`, :func:`lossy_resonances`;
+- formants and spectra: :func:`measure_formants`, :func:`closed_phase_formants` (closed glottal phases
+  only), :func:`spectrum` ``(audio, fs) -> (freqs, dB)``, :func:`lpc_envelope`, :func:`transfer_function`,
+  :func:`lossless_resonances`, :func:`lossy_resonances`, :func:`loaded_resonances` with
+  :func:`open_glottis_impedance`;
 - frequency domain: :func:`webster_resonances`, :func:`scaled_resonances` (SR),
-  :func:`helmholtz_resonances` on :func:`tube_from_area_function` / :func:`straight_tube` meshes;
+  :func:`helmholtz_resonances` on :func:`tube_from_area_function` / :func:`straight_tube` meshes or on
+  the airway's own air volume: :func:`airway_resonances` (-> :class:`AirwayResonances`), built from
+  :func:`prepare_airway`, :func:`close_airway` and :func:`mesh_air_volume` (Gmsh);
 - airway: :func:`load_airway`, :func:`default_airway`, :func:`centre_line`, :func:`area_function_from_airway`,
   and :class:`Skin` (linear and dual-quaternion skinning to FE nodes and rigid frames).
 """
@@ -21,7 +25,13 @@ from typing import Any
 
 #: public name -> submodule
 _EXPORTS: dict[str, str] = {
+    "AirwayResonances": "airresonance",
+    "airway_resonances": "airresonance",
+    "close_airway": "airvolume",
+    "mesh_air_volume": "airvolume",
+    "prepare_airway": "airvolume",
     "Airway": "airway",
+    "airway_for_model": "airway",
     "area_function_from_airway": "airway",
     "centre_line": "airway",
     "default_airway": "airway",
@@ -33,8 +43,11 @@ _EXPORTS: dict[str, str] = {
     "uniform_tube": "area",
     "lossless_resonances": "chain",
     "lossy_resonances": "chain",
+    "loaded_resonances": "chain",
+    "open_glottis_impedance": "chain",
     "peak_frequencies": "chain",
     "transfer_function": "chain",
+    "closed_phase_formants": "formants",
     "lpc_envelope": "formants",
     "measure_formants": "formants",
     "spectrum": "formants",

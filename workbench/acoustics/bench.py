@@ -1,7 +1,8 @@
 """``workbench bench acoustics``: synthesis speed against real time, Helmholtz solve time at ~1e5 tets.
 
 Options: ``--repeats N`` (default 5), ``--duration S`` audio seconds per run (default 1.0),
-``--quick`` (smaller Helmholtz mesh, for smoke runs).
+``--quick`` (smaller Helmholtz meshes, for smoke runs), ``--no-volume`` (skip the airway air-volume
+Helmholtz case, which needs Gmsh).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ def _median_time(fn, repeats: int) -> tuple[float, float]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     from workbench.acoustics.area import AreaFunction, uniform_tube
-    from workbench.acoustics.formants import measure_formants
+    from workbench.acoustics.formants import closed_phase_formants, measure_formants
     from workbench.acoustics.helmholtz import helmholtz_resonances
     from workbench.acoustics.timedomain import simulate
     from workbench.acoustics.tubemesh import straight_tube
@@ -37,6 +38,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--duration", type=float, default=1.0)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--no-volume", action="store_true")
     args = ap.parse_args(list(argv or []))
 
     import os
@@ -62,7 +64,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     tube = uniform_tube(0.175, 3e-4, 40)
     res = simulate(tube, args.duration, radiation="ideal")
     f = measure_formants(res.audio, res.fs, start=0.5 * args.duration)
-    print("  tube formants of the audio (ideal end): " + ", ".join(f"{x:.0f}" for x in f)
+    cp = closed_phase_formants(res.audio, res.fs, res.glottal_flow, delay=tube.length / 350.0,
+                               start=0.5 * args.duration)
+    print("  tube formants of the audio (ideal end): Burg over whole cycles " + ", ".join(f"{x:.0f}" for x in f)
+          + " Hz; closed glottal phases " + ", ".join(f"{x:.0f}" for x in cp)
           + " Hz (reference 500, 1500, 2500, 3500)")
 
     layers, rings = (60, 4) if args.quick else (155, 6)
@@ -79,4 +84,39 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"Helmholtz P1 FEM, uniform tube: {r.n_tets} tets, {r.n_dofs} unknowns: wall {t:.2f} s, CPU {c:.2f} s "
           f"(median of {reps}; assembly + shift-invert eigsh); F1-F4 "
           + ", ".join(f"{x:.1f}" for x in r.frequencies) + f" Hz, max error {err:.2f} %")
+    if not args.no_volume:
+        _bench_air_volume(args.quick, reps)
     return 0
+
+
+def _bench_air_volume(quick: bool, reps: int) -> None:
+    """Helmholtz on the tetrahedral mesh of the built-in airway fitted to the generic model (h = 1.3 mm,
+    about 1e5 tets), closed and absorbing glottis, beside Webster of the same airway and SR."""
+    import importlib.util
+
+    if importlib.util.find_spec("gmsh") is None:
+        print("air-volume Helmholtz skipped: Gmsh is not installed (pip install gmsh)")
+        return
+    from workbench.acoustics.airresonance import airway_resonances
+    from workbench.acoustics.airvolume import prepare_airway
+    from workbench.acoustics.airway import airway_for_model
+    from workbench.anatomy.generic import default_model
+
+    airway = airway_for_model(default_model())
+    cut = prepare_airway(airway)
+    h = 0.003 if quick else 0.0013
+    out: dict = {}
+    for glottis in ("closed", "absorbing"):
+
+        def run(glottis: str = glottis) -> None:
+            out["r"] = airway_resonances(airway, h, 4, glottis=glottis, prepared=cut)  # type: ignore[arg-type]
+
+        t, c = _median_time(run, reps)
+        r = out["r"]
+        print(f"Helmholtz, air volume of the model airway ({r.area_function.length * 100:.1f} cm), glottis {glottis}: "
+              f"{r.n_tets} tets, {r.n_dofs} unknowns, h = {h * 1e3:.1f} mm: wall {t:.1f} s "
+              f"(mesh {r.mesh_seconds:.1f} s + solve {r.solve_seconds:.1f} s), CPU {c:.1f} s (median of {reps}); "
+              f"volume {r.mesh_volume * 1e6:.3f} cm^3 vs surface {r.surface_volume * 1e6:.3f} cm^3")
+        print("  F1-F4 Helmholtz " + "/".join(f"{x:.1f}" for x in r.helmholtz) + ", Webster "
+              + "/".join(f"{x:.1f}" for x in r.webster) + f", SR (x {r.sr_factor:.3f}) "
+              + "/".join(f"{x:.1f}" for x in r.sr) + " Hz")

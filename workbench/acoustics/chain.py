@@ -139,3 +139,31 @@ def lossy_resonances(area_function: AreaFunction, n: int = 4, *, c: float = C_SO
     f = np.arange(df, fmax, df)
     h = transfer_function(area_function, f, losses=True, radiation=radiation, c=c, d0=d0, dd0=dd0, time=time)
     return peak_frequencies(f, np.abs(h), n)
+
+
+def open_glottis_impedance(flow: float, freqs: np.ndarray, *, ps: float = 800.0, thickness: float = 0.3e-2,
+                           rho: float = RHO_AIR, c: float = C_SOUND) -> np.ndarray:
+    """Scaled impedance (F,) complex of an open glottis passing the mean ``flow`` (m^3/s) under the lung
+    pressure ``ps`` (Pa): the orifice's small-signal resistance dP/dU = 2 ps / U (kinetic pressure
+    drop 1.37 rho U^2 / 2 A^2 = ps, which also gives the area A) plus the inertance rho ``thickness`` / A
+    of the slit, divided by rho c (the scaling of :func:`radiation_impedance`)."""
+    if flow <= 0 or ps <= 0 or thickness < 0:
+        raise InputError("flow and ps must be > 0, thickness >= 0", "open glottis")
+    w = 2 * np.pi * np.asarray(freqs, dtype=float)
+    area = flow * np.sqrt(1.37 * rho / (2.0 * ps))
+    return (2.0 * ps / flow + 1j * w * rho * thickness / area) / (rho * c)
+
+
+def loaded_resonances(area_function: AreaFunction, glottal_impedance, n: int = 4, *, c: float = C_SOUND,
+                      radiation: Radiation = "ideal", d0: float = D0, dd0: float = DD0, fmax: float = 6000.0,
+                      df: float = 0.5) -> np.ndarray:
+    """(n,) float Hz: peaks of U_lips / U_source when the glottal end is loaded by
+    ``glottal_impedance(freqs) -> (F,) complex`` (scaled, in parallel with the flow source; an infinite
+    impedance is the closed glottis of :func:`lossy_resonances`)."""
+    f = np.arange(df, fmax, df)
+    k_mat = chain_matrix(area_function, f, c=c, d0=d0, dd0=dd0)
+    zr = radiation_impedance(float(area_function.static_areas()[-1]), f, radiation, c)
+    zg = np.asarray(glottal_impedance(f), dtype=complex)
+    h = 1.0 / ((k_mat[:, 1, 0] * zr + k_mat[:, 1, 1]) + (k_mat[:, 0, 0] * zr + k_mat[:, 0, 1]) / zg)
+    return peak_frequencies(f, np.abs(h), n)
+

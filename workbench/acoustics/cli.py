@@ -2,7 +2,10 @@
 
 AREA arguments are CSV files (see :mod:`workbench.acoustics.area`) or built-ins: ``vowel:a``,
 ``vowel:i``, ``vowel:u``, ``tube`` or ``tube:LENGTH_CM:AREA_CM2`` (default 17.5 cm, 3 cm^2), or
-``airway:PATH.obj`` / ``airway:default`` (the area function of an airway surface from 20 planes).
+``airway:PATH.obj`` / ``airway:default`` / ``airway:model`` (the area function of an airway surface
+from 20 planes, after :func:`~workbench.acoustics.airvolume.prepare_airway` has cut it where its
+glottis or mouth opening is not a clean planar ring; ``model`` is the built-in airway fitted to the
+generic tongue-jaw model).
 """
 
 from __future__ import annotations
@@ -11,22 +14,29 @@ import argparse
 import json
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from workbench.errors import InputError
 
 
-def _airway_area(spec: str) -> tuple[Any, Any]:
-    from workbench.acoustics.airway import (
-        area_function_from_airway,
-        centre_line,
-        default_airway,
-        load_airway,
-        smooth_polyline,
-    )
+def _airway_surface(spec: str) -> Any:
+    from workbench.acoustics.airway import airway_for_model, default_airway, load_airway
 
     source = spec.split(":", 1)[1]
-    airway = default_airway() if source == "default" else load_airway(Path(source))
+    if source == "default":
+        return default_airway()
+    if source == "model":
+        from workbench.anatomy.generic import default_model
+
+        return airway_for_model(default_model())
+    return load_airway(Path(source))
+
+
+def _airway_area(spec: str) -> tuple[Any, Any]:
+    from workbench.acoustics.airvolume import prepare_airway
+    from workbench.acoustics.airway import area_function_from_airway, centre_line, smooth_polyline
+
+    airway = prepare_airway(_airway_surface(spec))  # cut where the openings are not clean
     line = centre_line(airway)
     af, _, _ = area_function_from_airway(airway, line=line)
     return af, smooth_polyline(line)
@@ -82,7 +92,7 @@ def _cmd_resonances(args: argparse.Namespace) -> int:
 
 
 def _cmd_synth(args: argparse.Namespace) -> int:
-    from workbench.acoustics.formants import measure_formants
+    from workbench.acoustics.formants import closed_phase_formants, measure_formants
     from workbench.acoustics.glottis import TwoMassGlottis
     from workbench.acoustics.timedomain import simulate, write_wav
 
@@ -95,22 +105,66 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - t0
     formants = measure_formants(res.audio, res.fs, n_formants=4, max_formant=args.max_formant,
                                 start=0.5 * args.duration)
+    try:
+        closed = closed_phase_formants(res.audio, res.fs, res.glottal_flow, delay=af.length / args.c,
+                                       n_formants=4, max_formant=args.max_formant, start=0.5 * args.duration)
+    except InputError:  # the glottis hardly closes (breathy): no closed phases to analyse
+        closed = None
     if args.out:
         write_wav(args.out, res.audio, res.fs)
     if args.json:
         print(json.dumps({"formants": formants.tolist(), "f0": res.f0, "fs": res.fs, "seconds": elapsed,
-                          "out": args.out}))
+                          "out": args.out, "closed_phase_formants": None if closed is None else closed.tolist()}))
         return 0
     print(f"synthesized {args.duration:.2f} s at {res.fs} Hz ({res.substeps} solver steps per sample) "
           f"in {elapsed:.3f} s ({args.duration / elapsed:.0f}x real time); f0 = {res.f0:.0f} Hz")
     if args.out:
         print(f"wrote {args.out}")
     print(f"{'formants of the audio (Burg, Hz)':<36}" + "  ".join(f"F{i + 1} {f:7.1f}" for i, f in enumerate(formants)))
+    if closed is not None:
+        print(f"{'closed glottal phases only (Hz)':<36}" + "  ".join(f"F{i + 1} {f:7.1f}" for i, f in enumerate(closed)))
+    return 0
+
+
+def _cmd_helmholtz_volume(args: argparse.Namespace) -> int:
+    from workbench.acoustics.airresonance import airway_resonances
+
+    if not args.area.startswith("airway:"):
+        raise InputError("--volume needs an airway surface: airway:default, airway:model or airway:PATH.obj", "AREA")
+    if args.n < 3:
+        raise InputError("must be >= 3 with --volume", "--n")
+    glottis: Literal["closed", "absorbing"] = "closed" if args.glottis == "closed" else "absorbing"
+    r = airway_resonances(_airway_surface(args.area), args.h_mm * 1e-3, args.n, c=args.c, glottis=glottis,
+                          remesh=args.remesh)
+    if args.figure:
+        from workbench.acoustics.airfigure import plot_air_volume
+
+        plot_air_volume({args.area: r}, args.figure)
+    if args.json:
+        print(json.dumps(r.as_dict()))
+        return 0
+    print(f"air volume of {args.area}: tract {r.area_function.length * 100:.2f} cm, closed surface "
+          f"{r.surface_volume * 1e6:.2f} cm^3, mouth cap {r.mouth_area * 1e4:.2f} cm^2, glottis cap "
+          f"{r.glottis_area * 1e4:.2f} cm^2")
+    print(f"{r.n_tets} tetrahedra (h = {args.h_mm:g} mm), {r.n_dofs} unknowns, mesh volume "
+          f"{r.mesh_volume * 1e6:.2f} cm^3 ({(r.mesh_volume / r.surface_volume - 1) * 100:+.2f} %); "
+          f"meshed in {r.mesh_seconds:.1f} s, solved in {r.solve_seconds:.1f} s (glottis {glottis})")
+    names = "  ".join(f"{'F' + str(i + 1):>8}" for i in range(args.n))
+    print(f"{'(Hz)':<30}{names}")
+    print(f"{'Helmholtz 3D, air volume':<30}{_fmt(r.helmholtz)}")
+    print(f"{'Webster 1D, same airway':<30}{_fmt(r.webster)}")
+    print(f"{'SR (length x ' + format(r.sr_factor, '.3f') + ')':<30}{_fmt(r.sr)}")
+    if args.figure:
+        print(f"wrote {args.figure}")
     return 0
 
 
 def _cmd_helmholtz(args: argparse.Namespace) -> int:
     import numpy as np
+
+    if args.volume:
+        return _cmd_helmholtz_volume(args)
+    args.glottis = args.glottis or "closed"
 
     from workbench.acoustics.airway import default_centre_line, polyline_curvature
     from workbench.acoustics.area import AreaFunction
@@ -155,10 +209,13 @@ def _cmd_helmholtz(args: argparse.Namespace) -> int:
 
 
 def _cmd_area(args: argparse.Namespace) -> int:
+    from workbench.acoustics.airvolume import prepare_airway
     from workbench.acoustics.airway import area_function_from_airway, default_airway, load_airway
     from workbench.acoustics.area import save_area_csv
 
     airway = default_airway() if args.airway == "default" else load_airway(args.airway, frame=args.frame)
+    if not args.keep_openings:
+        airway = prepare_airway(airway)
     af, _, _ = area_function_from_airway(airway, n_planes=args.planes)
     save_area_csv(af, args.out)
     print(f"centre line {af.length * 100:.2f} cm, {args.planes} planes; areas (cm^2): "
@@ -206,13 +263,21 @@ def register(subparsers: Any) -> None:
     q.add_argument("--max-formant", type=float, default=5000.0, help="formant ceiling, Hz (5000 male, 5500 female)")
     q.set_defaults(func=_cmd_synth)
 
-    q = sub.add_parser("helmholtz", help="3D Helmholtz resonances (P1 FEM on a swept tube mesh) with Webster and SR")
+    q = sub.add_parser("helmholtz", help="3D Helmholtz resonances (P1 FEM on a swept tube mesh, or on the airway's "
+                       "own air volume with --volume) with Webster and SR")
     common(q)
     q.add_argument("--n", type=int, default=4)
     q.add_argument("--layers-per-cm", type=float, default=4.0, help="mesh layers per cm of centre line")
     q.add_argument("--rings", type=int, default=4, help="rings of the cross-section grid")
     q.add_argument("--bent", action="store_true", help="sweep along the built-in bent centre line")
-    q.add_argument("--glottis", choices=("closed", "absorbing"), default="closed")
+    q.add_argument("--glottis", choices=("closed", "absorbing"), default=None,
+                   help="glottis condition (default: closed for the swept tube, absorbing with --volume)")
+    q.add_argument("--volume", action="store_true",
+                   help="mesh the air volume bounded by the airway surface itself (Gmsh tetrahedra); AREA = airway:...")
+    q.add_argument("--h-mm", type=float, default=2.0, help="tetrahedron size with --volume, mm (default 2)")
+    q.add_argument("--remesh", action="store_true",
+                   help="with --volume: let Gmsh remesh the surface at the tetrahedron size (default: keep it)")
+    q.add_argument("--figure", default=None, help="with --volume: PNG of the mid-sagittal section and modes F1-F3")
     q.set_defaults(func=_cmd_helmholtz)
 
     q = sub.add_parser("area", help="area function of an airway surface (OBJ, metres) or the built-in one")
@@ -220,6 +285,9 @@ def register(subparsers: Any) -> None:
     q.add_argument("--out", required=True, help="CSV to write")
     q.add_argument("--planes", type=int, default=20)
     q.add_argument("--frame", choices=("artisynth", "ras"), default="artisynth")
+    q.add_argument("--keep-openings", action="store_true",
+                   help="use the surface as it is (default: cut it 1 mm above a glottis opening and at the lips "
+                        "where the openings are not clean planar rings)")
     q.set_defaults(func=_cmd_area)
 
     q = sub.add_parser("vowel", help="write the built-in /a/, /i/ or /u/ area function as CSV")

@@ -18,8 +18,14 @@ def run_demo(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from workbench.acoustics.chain import lossy_resonances, transfer_function
-    from workbench.acoustics.formants import formant_table, lpc_envelope, measure_formants, spectrum
+    from workbench.acoustics.chain import C_SOUND, lossy_resonances, transfer_function
+    from workbench.acoustics.formants import (
+        closed_phase_formants,
+        formant_table,
+        lpc_envelope,
+        measure_formants,
+        spectrum,
+    )
     from workbench.acoustics.timedomain import simulate, write_wav
     from workbench.acoustics.vowels import PETERSON_BARNEY_MALE, vowel_area_function
 
@@ -33,9 +39,12 @@ def run_demo(args: argparse.Namespace) -> int:
         res = simulate(af, duration)
         write_wav(out / f"vowel_{vowel}.wav", res.audio, res.fs)
         fm = measure_formants(res.audio, res.fs, start=0.5 * duration)
+        cp = closed_phase_formants(res.audio, res.fs, res.glottal_flow, delay=af.length / C_SOUND,
+                                   start=0.5 * duration)
         tf_peaks = lossy_resonances(af, 4)
         pb = PETERSON_BARNEY_MALE[vowel]
         rows[f"/{vowel}/ synthesized audio (Burg)"] = list(fm[:3])
+        rows[f"/{vowel}/ synthesized audio, closed phases (covariance LPC)"] = list(cp[:3])
         rows[f"/{vowel}/ transfer function peaks"] = list(tf_peaks[:3])
         rows[f"/{vowel}/ Peterson & Barney 1952"] = list(pb)
         ax = axes[r, 0]
@@ -68,6 +77,7 @@ def run_demo(args: argparse.Namespace) -> int:
         if r == 2:
             ax.set_xlabel("frequency (Hz)")
         print(f"/{vowel}/: f0 {res.f0:.0f} Hz, formants of the audio " + ", ".join(f"{x:.0f}" for x in fm)
+              + " Hz; closed phases " + ", ".join(f"{x:.0f}" for x in cp)
               + " Hz; transfer-function peaks " + ", ".join(f"{x:.0f}" for x in tf_peaks)
               + f" Hz; Peterson & Barney {pb[0]:.0f}/{pb[1]:.0f}/{pb[2]:.0f}")
     fig.tight_layout()

@@ -108,6 +108,60 @@ def measure_formants(audio: np.ndarray, fs: float, *, n_formants: int = 4, max_f
     return med
 
 
+def closed_phase_formants(audio: np.ndarray, fs: float, glottal_flow: np.ndarray, *, delay: float = 0.0,
+                          n_formants: int = 4, max_formant: float = 5000.0, order: int | None = None,
+                          threshold: float = 0.05, margin: float = 0.0005, start: float = 0.0,
+                          end: float | None = None, max_bandwidth: float | None = 1000.0) -> np.ndarray:
+    """(n_formants,) float Hz: formants from the closed phases of the glottal cycles only.
+
+    Closed-phase covariance LPC (Wong, Markel & Gray 1979): while the glottis is closed the tract rings
+    freely with a closed glottal end, so an all-pole model fitted to those samples alone gives the
+    resonances of the tract itself, free of the open glottis' load. The audio and ``glottal_flow``
+    (n,) m^3/s are resampled to twice ``max_formant``; a sample is closed when the flow ``delay`` s
+    earlier (the glottis-to-lips travel time, about L / c) is below ``threshold`` x its peak and has
+    been so for at least ``margin`` s (the closure excitation itself is left out). The prediction
+    coefficients (order ``order``, default 2 (n_formants + 1)) minimise the squared prediction error
+    summed over all closed samples in [start, end] s; poles wider than ``max_bandwidth`` are dropped.
+    Raises :class:`InputError` when the glottis hardly closes (fewer than 8 x order closed samples).
+    """
+    x = np.asarray(audio, dtype=float).reshape(-1)
+    g = np.asarray(glottal_flow, dtype=float).reshape(-1)
+    if x.size == 0 or g.shape != x.shape or not (np.all(np.isfinite(x)) and np.all(np.isfinite(g))):
+        raise InputError("audio and glottal_flow must be finite arrays of the same length", "glottal_flow")
+    if not 0 < threshold < 1 or margin < 0 or delay < 0:
+        raise InputError("threshold must be in (0, 1), margin and delay >= 0", "closed phase")
+    new_fs = 2.0 * max_formant
+    ratio = Fraction(new_fs / fs).limit_denominator(1000)
+    if ratio != 1:
+        x = resample_poly(x, ratio.numerator, ratio.denominator)
+        g = resample_poly(g, ratio.numerator, ratio.denominator)
+    p = order or 2 * (n_formants + 1)
+    d = int(round(delay * new_fs))
+    g = np.concatenate([np.full(d, g[0]), g[: g.size - d]]) if d else g
+    i0 = max(p, int(start * new_fs))
+    i1 = x.size if end is None else min(x.size, int(end * new_fs))
+    if i1 - i0 <= p:
+        raise InputError("the analysis interval is too short", "start/end")
+    peak = float(np.max(g[i0:i1]))
+    closed = g < threshold * peak
+    ok = closed.copy()
+    for k in range(1, int(round(margin * new_fs)) + 1):
+        ok[k:] &= closed[:-k]
+        ok[:k] = False
+    idx = np.nonzero(ok)[0]
+    idx = idx[(idx >= i0) & (idx < i1)]
+    if idx.size < 8 * p:
+        raise InputError(f"only {idx.size} closed-phase samples (the glottis hardly closes)", "glottal_flow")
+    hist = np.stack([x[idx - k] for k in range(1, p + 1)], axis=1)
+    coef, *_ = np.linalg.lstsq(hist, -x[idx], rcond=None)
+    fr, bw = lpc_poles_to_formants(np.concatenate([[1.0], coef]), new_fs, 50.0, max_formant - 50.0)
+    if max_bandwidth is not None:
+        fr = fr[bw <= max_bandwidth]
+    out = np.full(n_formants, np.nan)
+    out[: min(n_formants, fr.size)] = fr[:n_formants]
+    return out
+
+
 def spectrum(audio: np.ndarray, fs: float, *, start: float = 0.0, end: float | None = None,
              resolution: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
     """Long-term average spectrum of ``audio`` over [start, end] s: ``(freqs (F,) Hz, level (F,) dB)``,

@@ -35,6 +35,7 @@ from typing import Literal
 
 import numba
 import numpy as np
+from scipy.fft import irfft, next_fast_len, rfft
 from scipy.io import wavfile
 
 from workbench.acoustics.area import MIN_AREA, AreaFunction
@@ -52,7 +53,7 @@ AREA_EVERY = 8
 EXPLICIT_LOSS_LIMIT = 1.0
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", fastmath={"nsz", "arcp", "contract", "afn", "reassoc"})
 def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation, gl, ps_env,
             impulse, explicit, audio, flow, x1_out):  # pragma: no cover - compiled
     n = h.size
@@ -69,6 +70,7 @@ def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation
     delta[n] = 0.5 * h[n - 1]
     dtc_h = dt * c / h
     inv_a = 1.0 / frames[0]
+    pk = dtc_h * inv_a
     # tridiagonal workspace for u_1..u_n (index i -> row i-1)
     lo = np.zeros(n)
     di = np.zeros(n)
@@ -80,6 +82,8 @@ def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation
     ratio_a = np.ones(n)
     inv_loc = np.ones(n)
     inv_dif = np.ones(n)
+    ra_loc = np.ones(n)
+    g_loc = np.zeros(n)
     wrk = np.zeros(n + 1)
     rg = 0.0
     g = 0.0
@@ -244,33 +248,36 @@ def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation
                     local = di[r] - coupling  # 1 + local loss (+ radiation at the lips)
                     inv_loc[r] = 1.0 / local
                     inv_dif[r] = 1.0 / (1.0 + coupling)
-                # Thomas factorisation
-                cp[0] = up[0] / di[0]
-                inv[0] = 1.0 / di[0]
-                for r in range(1, n):
-                    mden = di[r] - lo[r] * cp[r - 1]
-                    inv[r] = 1.0 / mden
-                    cp[r] = up[r] * inv[r]
+                    ra_loc[r] = ratio_a[r] * inv_loc[r]
+                    g_loc[r] = gcoef[r] * inv_loc[r]
+                if not explicit:  # Thomas factorisation for the tridiagonal solve
+                    cp[0] = up[0] / di[0]
+                    inv[0] = 1.0 / di[0]
+                    for r in range(1, n):
+                        mden = di[r] - lo[r] * cp[r - 1]
+                        inv[r] = 1.0 / mden
+                        cp[r] = up[r] * inv[r]
             if explicit:
                 # weak loss coupling: the wave step with the local loss implicit (no solve), then the
-                # D(A) u'' coupling as one stabilised explicit diffusion step, fused with continuity
+                # D(A) u'' coupling as one stabilised explicit diffusion step, then continuity; separate
+                # loops without branches so that they vectorise
                 for i in range(1, n):
-                    wrk[i] = (u[i] * ratio_a[i - 1] - gcoef[i - 1] * (p[i] - p[i - 1])) * inv_loc[i - 1]
-                wrk[n] = (u[n] * ratio_a[n - 1] + gcoef[n - 1] * p[n - 1] + rg * w_ind) * inv_loc[n - 1]
+                    wrk[i] = u[i] * ra_loc[i - 1] - g_loc[i - 1] * (p[i] - p[i - 1])
+                wrk[n] = u[n] * ra_loc[n - 1] + (gcoef[n - 1] * p[n - 1] + rg * w_ind) * inv_loc[n - 1]
                 wrk[0] = u[0]
-                for i in range(1, n + 1):
-                    du = -lo[i - 1] * (wrk[i - 1] - wrk[i])
-                    if i < n:
-                        du -= up[i - 1] * (wrk[i + 1] - wrk[i])
-                    u[i] = wrk[i] + du * inv_dif[i - 1]
-                    if not moving:
-                        p[i - 1] -= dtc_h[i - 1] * (u[i] - u[i - 1]) * inv_a[i - 1]
-                if moving:
+                for i in range(1, n):
+                    u[i] = wrk[i] + (lo[i - 1] * (wrk[i] - wrk[i - 1]) + up[i - 1] * (wrk[i] - wrk[i + 1])) * inv_dif[i - 1]
+                u[n] = wrk[n] + lo[n - 1] * (wrk[n] - wrk[n - 1]) * inv_dif[n - 1]
+                if not moving:
+                    for j in range(n):
+                        p[j] -= pk[j] * (u[j + 1] - u[j])
+                else:
                     for j in range(n):
                         p[j] = (a_now[j] * p[j] - dtc_h[j] * (u[j + 1] - u[j]) - (a_next[j] - a_now[j])) / a_next[j]
                     for j in range(n):
                         a_now[j] = a_next[j]
                         inv_a[j] = 1.0 / a_now[j]
+                        pk[j] = dtc_h[j] * inv_a[j]
                     inv_s = inv_a[0]
                     kap_geo = dt * c * inv_a[0] / h[0]
                     kap = rc2 * kap_geo * inv_c
@@ -278,6 +285,7 @@ def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation
                         ai_prev[i] = ai[i]
                     for i in range(n):
                         ratio_a[i] = 1.0
+                        ra_loc[i] = inv_loc[i]
             else:
                 # right-hand sides fused with the forward sweep (stored factorisation); u_0 is known
                 rr = u[1] * ratio_a[0] - gcoef[0] * (p[1] - p[0]) if n > 1 else 0.0
@@ -302,6 +310,7 @@ def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation
                     for j in range(n):
                         a_now[j] = a_next[j]
                         inv_a[j] = 1.0 / a_now[j]
+                        pk[j] = dtc_h[j] * inv_a[j]
                     inv_s = inv_a[0]
                     kap_geo = dt * c * inv_a[0] / h[0]
                     kap = rc2 * kap_geo * inv_c
@@ -309,6 +318,7 @@ def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation
                         ai_prev[i] = ai[i]
                     for i in range(n):
                         ratio_a[i] = 1.0
+                        ra_loc[i] = inv_loc[i]
                 else:
                     # back substitution fused with the continuity update of the cell above
                     for r in range(n - 2, -1, -1):
@@ -407,8 +417,9 @@ def _estimate_f0(flow: np.ndarray, fs: int) -> float:
     x = flow[flow.size // 2:] - flow[flow.size // 2:].mean()
     if x.size < 64 or not np.any(x):
         return 0.0
-    spec = np.fft.rfft(x, 2 * x.size)
-    ac = np.fft.irfft(np.abs(spec) ** 2)[: x.size]
+    n_fft = next_fast_len(2 * x.size, real=True)
+    spec = rfft(x, n_fft)
+    ac = irfft(spec.real**2 + spec.imag**2, n_fft)[: x.size]
     lo, hi = int(fs / 500), int(fs / 50)
     if hi >= ac.size:
         return 0.0
