@@ -121,6 +121,22 @@ class _State:
     drag: Drag | None
 
 
+#: Similarity measures built into the engine: "ncc" (the thesis' profile match) and "region" (an
+#: appearance model of the tongue's interior for inward and strong outward moves, NCC elsewhere).
+BUILTIN_MEASURES = ("ncc", "region")
+
+#: Lower bound of the interior's intensity spread in the "region" measure, as a fraction of the
+#: target's 99th intensity percentile (keeps a dark, uniform interior such as air from scoring).
+REGION_SIGMA_FLOOR = 0.04
+
+
+def _gain_ok(scores: FloatArray, best: np.ndarray, wvalid: np.ndarray, s: int, min_gain: float) -> np.ndarray:
+    """(n,) bool: the best shift is zero or beats the unshifted window's score by ``min_gain``."""
+    rows = np.arange(best.shape[0])
+    at_zero = np.where(wvalid[:, s] & np.isfinite(scores[:, s]), scores[:, s], -np.inf)
+    return np.asarray((best == s) | (scores[rows, best] - at_zero >= min_gain))
+
+
 class SegmentationModel(CommandModel):
     """A source surface deforming onto ``target``; see the module docstring and CONTRACTS.md.
 
@@ -170,6 +186,7 @@ class SegmentationModel(CommandModel):
         self._iteration = 0
         self.history: list[dict[str, Any]] = []
         self._features: dict[tuple[str, str, float], pr.FeatureVolume] = {}
+        self._p99: float | None = None
         self._refcache: dict[tuple[Any, ...], tuple[FloatArray, np.ndarray]] = {}
         self._clustercache: dict[tuple[Any, ...], Clusters] = {}
         self._last_scores: FloatArray | None = None
@@ -261,10 +278,10 @@ class SegmentationModel(CommandModel):
             found = {}
         if p.similarity in found:
             return found[p.similarity].score
-        if p.similarity == "ncc":
+        if p.similarity in BUILTIN_MEASURES:
             return pr.ncc_scores
         raise InputError(f"no similarity measure named {p.similarity!r}; available: "
-                         f"{', '.join(sorted(set(found) | {'ncc'}))}", "similarity")
+                         f"{', '.join(sorted(set(found) | set(BUILTIN_MEASURES)))}", "similarity")
 
     def _check_params(self, p: EngineParams) -> None:
         self._similarity(p)
@@ -288,15 +305,101 @@ class SegmentationModel(CommandModel):
         wins = pr.windows(prof, p.profile_length)
         wvalid = np.asarray(pr.windows(valid, p.profile_length).all(axis=2))
         ref, ref_ok = self._reference_profiles()
+        if p.similarity == "region":
+            return self._region_targets(x, nrm, h, s, ref, ref_ok, wins, wvalid)
         scores = np.asarray(self._similarity(p)(ref, wins), dtype=np.float64)
         best, ok = pr.best_shifts(scores, wvalid, p.min_similarity)
         ok &= ref_ok
         if p.min_gain > 0:
-            rows = np.arange(best.shape[0])
-            at_zero = np.where(wvalid[:, s] & np.isfinite(scores[:, s]), scores[:, s], -np.inf)
-            ok &= (best == s) | (scores[rows, best] - at_zero >= p.min_gain)
+            ok &= _gain_ok(scores, best, wvalid, s, p.min_gain)
         shift = np.where(ok, (best - s) * h, 0.0)
         return shift[:, None] * nrm, ok, scores
+
+    def _region_targets(self, x: FloatArray, nrm: FloatArray, h: float, s: int, ref: FloatArray,
+                        ref_ok: np.ndarray, wins: FloatArray, wvalid: np.ndarray
+                        ) -> tuple[FloatArray, np.ndarray, FloatArray]:
+        """External targets of the "region" measure.
+
+        The appearance score (:meth:`_region_scores`) decides every inward move and the outward moves
+        that gain at least ``region_outward_gain``; elsewhere the NCC profile match decides. Outward
+        moves are the risky ones: a neighbour that looks like the tongue scores like the tongue, and
+        only the source's profile tells where the boundary lies inside such a look-alike region.
+        """
+        p = self.params
+        scores = self._region_scores(x, nrm, h, s)
+        best, ok = pr.best_shifts(scores, wvalid, p.region_min_score)
+        if p.min_gain > 0:
+            ok &= _gain_ok(scores, best, wvalid, s, p.min_gain)
+        r_shift = np.where(ok, (best - s) * h, 0.0)
+        ncc = np.asarray(pr.ncc_scores(ref, wins), dtype=np.float64)
+        n_best, n_ok = pr.best_shifts(ncc, wvalid, p.min_similarity)
+        n_ok &= ref_ok
+        n_shift = np.where(n_ok, (n_best - s) * h, 0.0)
+        rows = np.arange(best.shape[0])
+        at_zero = np.where(np.isfinite(scores[:, s]), scores[:, s], -np.inf)
+        gain = scores[rows, best] - at_zero
+        use_region = (r_shift < 0) | ((r_shift > 0) & (gain >= p.region_outward_gain))
+        shift = np.where(use_region, r_shift, n_shift)
+        return shift[:, None] * nrm, ok | n_ok, scores
+
+    def _region_scores(self, x: FloatArray, nrm: FloatArray, h: float, s: int) -> FloatArray:
+        """(n, 2 s + 1) appearance score of each shift, in [-1, 1]: inside tongue-like, outside not.
+
+        The interior's intensity (median mu, scaled MAD sigma, floored at ``REGION_SIGMA_FLOOR`` of the
+        target's 99th percentile) is estimated at every call from the blurred target 2-8 mm under the
+        current surface. A boundary candidate at shift l splits the profile into ``region_inside_mm`` of
+        samples inside and ``region_outside_mm`` outside; in z-units of (mu, sigma) the score is a step
+        fit whose inner level is the tongue's and whose outer level z_out is the outside's own mean:
+        score = (min(z_out^2, 9) - mean inside min(z^2, 9) - min(var outside, 9)) / 9. The contrast term
+        finds an edge only where the outside differs from the tongue; the two misfit terms centre the
+        step on a blurred edge's midpoint (no inward or outward bias).
+        """
+        p = self.params
+        feat = self._feature_kind("target", "intensity", p.blur_sigma_mm)
+        depth = np.arange(2.0, 8.01, 1.0)
+        pts = (x[:, None, :] - depth[None, :, None] * nrm[:, None, :]).reshape(-1, 3)
+        vals, ok = pr.sample_profiles(feat, pts, np.zeros_like(pts), np.zeros(1))
+        inside = vals[ok[:, 0], 0]
+        if inside.size == 0:
+            return np.full((x.shape[0], 2 * s + 1), np.nan)
+        mu = float(np.median(inside))
+        floor = REGION_SIGMA_FLOOR * self._percentile99(feat)
+        sigma = max(float(1.4826 * np.median(np.abs(inside - mu))), floor, 1e-9)
+        k_in = max(1, int(round(p.region_inside_mm / h)))
+        k_out = max(1, int(round(p.region_outside_mm / h)))
+        off = np.arange(-(k_in + s), k_out + s + 1) * h
+        prof, valid = pr.sample_profiles(feat, x, nrm, off)
+        z2 = np.where(valid, np.minimum(((prof - mu) / sigma) ** 2, 9.0), 0.0)
+        q = np.where(valid, (prof - mu) / sigma, 0.0)
+        # cumulative sums give every window's sums in one pass; a window touching an invalid sample is NaN
+        zero = np.zeros((z2.shape[0], 1))
+        cz2 = np.concatenate([zero, np.cumsum(z2, axis=1)], axis=1)
+        cq = np.concatenate([zero, np.cumsum(q, axis=1)], axis=1)
+        cq2 = np.concatenate([zero, np.cumsum(q * q, axis=1)], axis=1)
+        cbad = np.concatenate([zero, np.cumsum(~valid, axis=1)], axis=1)
+        c = k_in + s + np.arange(-s, s + 1)  # (2 s + 1,) index of each candidate boundary sample
+        lo, hi = c + 1, c + 1 + k_out  # outside window [lo, hi)
+        misfit_in = (cz2[:, c] - cz2[:, c - k_in]) / k_in
+        mean_out = (cq[:, hi] - cq[:, lo]) / k_out  # z of the outside's own level
+        var_out = np.maximum((cq2[:, hi] - cq2[:, lo]) / k_out - mean_out ** 2, 0.0)
+        contrast = np.minimum(mean_out ** 2, 9.0)
+        score = (contrast - misfit_in - np.minimum(var_out, 9.0)) / 9.0
+        bad = (cbad[:, hi] - cbad[:, c - k_in]) > 0
+        return np.where(bad, np.nan, score)
+
+    def _percentile99(self, feat: pr.FeatureVolume) -> float:
+        if self._p99 is None:
+            self._p99 = float(np.percentile(feat.data, 99))
+        return self._p99
+
+    def _feature_kind(self, which: str, kind: str, sigma: float) -> pr.FeatureVolume:
+        key = (which, kind, sigma)
+        f = self._features.get(key)
+        if f is None:
+            img = self.source.image if which == "source" else self.target
+            f = pr.feature_volume(img, kind, sigma)
+            self._features[key] = f
+        return f
 
     def _nearest_vertex(self, point: np.ndarray) -> int:
         d = self._x - point

@@ -34,7 +34,8 @@ class EngineParams:
     plastic: rate of the plastic reference update x_ref <- x_ref + plastic (x - x_ref), [0, 1].
     feature: profile feature, one of "gradient_magnitude", "directional" (gradient . normal), "intensity".
     blur_sigma_mm: Gaussian blur of the images before the gradient, mm (>= 0).
-    similarity: name of the similarity measure ("ncc" built in; plugins of "similarity_measures").
+    similarity: name of the similarity measure: "ncc" (the thesis), "region" (appearance of the tongue's
+        interior for inward and strong outward moves, NCC elsewhere), or a "similarity_measures" plugin.
     min_similarity: shifts whose best score is below this are not applied.
     tolerance_mm: convergence threshold on the mean vertex displacement per iteration, mm (> 0).
     max_iterations: iteration cap of ``converge`` (>= 1).
@@ -45,6 +46,11 @@ class EngineParams:
     min_gain: a vertex moves only if its best shift's score beats the unshifted score by this much (>= 0).
     spring_radius_mm: around each spring's vertex the image force fades out (zero at the vertex, full at
         this distance): the expert's click overrides the image locally (0 = no fading).
+    region_inside_mm, region_outside_mm: lengths of the profile inside / outside a boundary candidate
+        that the "region" measure compares with the tongue's interior intensity, mm (> 0).
+    region_min_score: a "region" shift is applied only if its score reaches this, in [-1, 1].
+    region_outward_gain: an outward "region" shift must beat the unshifted score by this much; other
+        outward moves follow the NCC profile match (>= 0).
     """
 
     clusters: int = 300
@@ -68,6 +74,10 @@ class EngineParams:
     global_blend: float = 0.0
     min_gain: float = 0.0
     spring_radius_mm: float = 8.0
+    region_inside_mm: float = 5.0
+    region_outside_mm: float = 5.0
+    region_min_score: float = 0.1
+    region_outward_gain: float = 0.6
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> InputError:
@@ -82,7 +92,8 @@ class EngineParams:
                     raise bad(name, "must be an integer")
         for name in ("radius_mm", "profile_spacing_mm", "alpha_e", "alpha_i", "spring_stiffness", "spring_weight",
                      "drag_stiffness", "plastic", "blur_sigma_mm", "min_similarity", "tolerance_mm", "global_blend",
-                     "min_gain", "spring_radius_mm"):
+                     "min_gain", "spring_radius_mm", "region_inside_mm",
+                     "region_outside_mm", "region_min_score", "region_outward_gain"):
             v = getattr(self, name)
             if v is None and name == "profile_spacing_mm":
                 continue
@@ -128,6 +139,13 @@ class EngineParams:
             raise bad("spring_radius_mm", "must be >= 0")
         if not self.min_gain >= 0:
             raise bad("min_gain", "must be >= 0")
+        for name in ("region_inside_mm", "region_outside_mm"):
+            if not getattr(self, name) > 0:
+                raise bad(name, "must be positive")
+        if not -1 <= self.region_min_score <= 1:
+            raise bad("region_min_score", "must be in [-1, 1]")
+        if not self.region_outward_gain >= 0:
+            raise bad("region_outward_gain", "must be >= 0")
         if self.init_transform not in ("rigid", "similarity"):
             raise bad("init_transform", "must be 'rigid' or 'similarity'")
         if self.max_iterations < 1:

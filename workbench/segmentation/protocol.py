@@ -30,7 +30,8 @@ log = logging.getLogger(__name__)
 #: engine parameters of the protocol (the thesis' fixed values, plus the damping and profile settings
 #: tuned on the synthetic cohort; see the README)
 PROTOCOL_ENGINE: dict[str, Any] = {
-    "init_transform": "similarity", "profile_length": 20, "alpha_e": 0.5, "global_blend": 0.1, "min_gain": 0.05,
+    "init_transform": "rigid", "similarity": "region", "profile_length": 20, "alpha_e": 0.5, "global_blend": 0.1,
+    "min_gain": 0.05,
     "spring_stiffness": 1.0, "spring_weight": 100.0,
 }
 
