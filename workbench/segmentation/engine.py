@@ -490,8 +490,11 @@ class SegmentationModel(CommandModel):
         self._drag = s.drag
 
     def state_sha256(self) -> str:
+        params = self.params.to_dict()
+        if params["similarity"] != "region":  # the region measure's settings have no effect then
+            params = {k: v for k, v in params.items() if not k.startswith("region_")}
         cfg = json.dumps({
-            "mode": self._mode, "params": self.params.to_dict(),
+            "mode": self._mode, "params": params,
             "springs": [s.to_dict() for s in self.springs], "next": self._next_spring_id,
             "drag": None if self._drag is None else [list(self._drag.point), self._drag.vertex],
             "iteration": self._iteration,
