@@ -1,7 +1,9 @@
 """``workbench bench segmentation``: iteration rate and time to convergence of the engine.
 
 Default case (issue 3): 2502 vertices, 300 clusters, L = 50, +-5 search on a 256 x 256 x 200 volume
-(synthetic blob pair at 0.94 mm). ``--cohort DIR`` measures a cohort pair instead. Prints medians.
+(synthetic blob pair at 0.94 mm). ``--cohort DIR`` measures a cohort pair instead; ``--protocol`` uses the
+protocol's engine settings (``PROTOCOL_ENGINE``: the region measure, L = 20) and its automatic sequence
+(prealignment, at most 60 initialisation and 150 deformation iterations). Prints medians.
 """
 
 from __future__ import annotations
@@ -42,13 +44,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--iterations", type=int, default=60, help="iterations per rate measurement")
     p.add_argument("--json", action="store_true", help="print the figures as JSON too")
+    p.add_argument("--protocol", action="store_true",
+                   help="the protocol's engine settings and automatic sequence instead of the thesis defaults")
     args = p.parse_args(argv)
     out = sys.stdout
     t0 = time.perf_counter()
     src, target, name = _case(args)
     out.write(f"case: {name}; target {target.shape} voxels, {src.vertices.shape[0]} vertices "
               f"(prepared in {time.perf_counter() - t0:.1f} s)\n")
-    params = EngineParams()
+    if args.protocol:
+        from workbench.segmentation.protocol import PROTOCOL_ENGINE
+
+        params = EngineParams.from_dict(dict(PROTOCOL_ENGINE))
+    else:
+        params = EngineParams()
     rates: list[float] = []
     conv: list[float] = []
     setup: list[float] = []
@@ -66,7 +75,14 @@ def main(argv: list[str] | None = None) -> int:
         rates.append(args.iterations / (time.perf_counter() - t2))
         m2 = SegmentationModel(src, target, params)
         t3 = time.perf_counter()
-        n = m2.auto_register()
+        if args.protocol:
+            m2.apply("prealign")
+            m2.set_mode("init")
+            n = m2.converge(max_iterations=60)
+            m2.set_mode("deform")
+            n += m2.converge(max_iterations=150)
+        else:
+            n = m2.auto_register()
         conv.append(time.perf_counter() - t3)
         iters.append(n)
     fig = {
@@ -75,9 +91,9 @@ def main(argv: list[str] | None = None) -> int:
         "auto_registration_seconds_median": float(np.median(conv)),
         "auto_registration_iterations_median": float(np.median(iters)),
         "setup_seconds_median": float(np.median(setup)),
-        "clusters": params.clusters, "profile_length": params.profile_length, "search_range": params.search_range,
+        "similarity": params.similarity, "clusters": params.clusters, "profile_length": params.profile_length, "search_range": params.search_range,
     }
-    out.write(f"deformation mode, {params.clusters} clusters, L = {params.profile_length}, "
+    out.write(f"deformation mode, {params.similarity} measure, {params.clusters} clusters, L = {params.profile_length}, "
               f"+-{params.search_range}: median {fig['iterations_per_second_median']:.1f} iterations/s "
               f"(runs: {fig['iterations_per_second_all']})\n")
     out.write(f"automatic registration (init + deformation to convergence, features included): median "
