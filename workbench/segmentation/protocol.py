@@ -346,6 +346,8 @@ def plot_results(results: list[dict[str, Any]], out: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    out.mkdir(parents=True, exist_ok=True)
+
     written: list[Path] = []
     main = [r for r in results if r.get("tag") == "main" and "error" not in r]
     groups = sorted({r["group"] for r in main})
