@@ -119,7 +119,9 @@ def cmd_protocol(args: argparse.Namespace) -> int:
         res = run_protocol(args.cohort, args.out, workers=args.workers, quick=args.quick,
                            sweep=not args.no_sweep, budget=args.budget, figures_dir=args.figures,
                            sweep_pairs=args.sweep_pairs, curve=not args.no_curve, subjects=args.subjects)
-    print(f"{res['runs']} runs ({res['failed']} failed) in {res['wall_seconds']:.0f} s; tables in {res['out']}")
+    wall = res.get("wall_seconds")
+    took = f" in {wall:.0f} s" if isinstance(wall, (int, float)) and wall == wall else ""
+    print(f"{res['runs']} runs ({res['failed']} failed){took}; tables in {res['out']}")
     if not res["summary"]:
         print("no completed main runs")
     print(f"{'group':<8} {'runs':>4}  {'Dice before (%)':>16}  {'MHD before (mm)':>16}  {'Dice after (%)':>15}  "
