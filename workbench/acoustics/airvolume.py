@@ -374,17 +374,23 @@ def _nearest_loop(airway: Airway, loops: list[np.ndarray], point: np.ndarray) ->
     return int(np.argmin(np.linalg.norm(cents - point, axis=1)))
 
 
+def _opening_near(airway: Airway, point: np.ndarray) -> tuple[list[np.ndarray], np.ndarray, bool]:
+    """The surface's boundary loops, the one nearest ``point`` (3,) m, and whether it is clean."""
+    f = np.asarray(airway.faces, dtype=np.int64)
+    loops = ordered_boundary_loops(f)
+    if not loops:
+        raise InputError("the airway surface has no openings", "airway surface")
+    loop = loops[_nearest_loop(airway, loops, point)]
+    return loops, loop, opening_is_clean(airway.vertices, f, loop)
+
+
 def cut_at_mouth(airway: Airway, line: np.ndarray, *, radius: float = 0.03, search: float = 0.35) -> Airway:
     """The airway cut at its mouth opening when that opening is not clean (:func:`opening_is_clean`,
     e.g. a surface that goes on over the face): the plane normal to the centre line ``line`` (k, 3),
     glottis to lips, at the station nearest the lips (within the last ``search`` fraction) where it
     cuts a single closed ring off the surface. The lips point moves to the ring's centroid."""
-    f = np.asarray(airway.faces, dtype=np.int64)
-    loops = ordered_boundary_loops(f)
-    if not loops:
-        raise InputError("the airway surface has no openings", "airway surface")
-    mouth = loops[_nearest_loop(airway, loops, airway.lips)]
-    if opening_is_clean(airway.vertices, f, mouth):
+    loops, mouth, clean = _opening_near(airway, airway.lips)
+    if clean:
         return airway
     from workbench.acoustics.tubemesh import transported_frames
 
@@ -409,12 +415,8 @@ def cut_at_glottis(airway: Airway, *, offset: float = 0.001, radius: float = 0.0
     best-fit plane, towards the lips, above the opening's highest point) when that opening is not
     clean; the openings next to it that the plane also cuts (e.g. the piriform sinuses) become separate
     loops. The glottis point moves to the centroid of the new loop nearest it."""
-    f = np.asarray(airway.faces, dtype=np.int64)
-    loops = ordered_boundary_loops(f)
-    if not loops:
-        raise InputError("the airway surface has no openings", "airway surface")
-    glottis = loops[_nearest_loop(airway, loops, airway.glottis)]
-    if opening_is_clean(airway.vertices, f, glottis):
+    loops, glottis, clean = _opening_near(airway, airway.glottis)
+    if clean:
         return airway
     c, _, n = _plane_basis(airway.vertices[glottis])
     if np.dot(airway.lips - c, n) < 0:
