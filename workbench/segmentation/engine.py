@@ -186,7 +186,7 @@ class SegmentationModel(CommandModel):
         self._iteration = 0
         self.history: list[dict[str, Any]] = []
         self._features: dict[tuple[str, str, float], pr.FeatureVolume] = {}
-        self._p99: float | None = None
+        self._p99: dict[int, float] = {}  # 99th percentile per cached feature array
         self._refcache: dict[tuple[Any, ...], tuple[FloatArray, np.ndarray]] = {}
         self._clustercache: dict[tuple[Any, ...], Clusters] = {}
         self._last_scores: FloatArray | None = None
@@ -249,11 +249,15 @@ class SegmentationModel(CommandModel):
 
     def _feature(self, which: str, p: EngineParams | None = None) -> pr.FeatureVolume:
         p = p or self.params
-        key = (which, p.feature, p.blur_sigma_mm)
+        return self._feature_kind(which, p.feature, p.blur_sigma_mm)
+
+    def _feature_kind(self, which: str, kind: str, sigma: float) -> pr.FeatureVolume:
+        """The ``kind`` feature of the source or target image at blur ``sigma`` mm (computed once)."""
+        key = (which, kind, sigma)
         f = self._features.get(key)
         if f is None:
             img = self.source.image if which == "source" else self.target
-            f = pr.feature_volume(img, p.feature, p.blur_sigma_mm)
+            f = pr.feature_volume(img, kind, sigma)
             self._features[key] = f
         return f
 
@@ -388,18 +392,10 @@ class SegmentationModel(CommandModel):
         return np.where(bad, np.nan, score)
 
     def _percentile99(self, feat: pr.FeatureVolume) -> float:
-        if self._p99 is None:
-            self._p99 = float(np.percentile(feat.data, 99))
-        return self._p99
-
-    def _feature_kind(self, which: str, kind: str, sigma: float) -> pr.FeatureVolume:
-        key = (which, kind, sigma)
-        f = self._features.get(key)
-        if f is None:
-            img = self.source.image if which == "source" else self.target
-            f = pr.feature_volume(img, kind, sigma)
-            self._features[key] = f
-        return f
+        v = self._p99.get(id(feat.data))
+        if v is None:
+            v = self._p99[id(feat.data)] = float(np.percentile(feat.data, 99))
+        return v
 
     def _nearest_vertex(self, point: np.ndarray) -> int:
         d = self._x - point
