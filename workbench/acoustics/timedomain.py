@@ -53,6 +53,30 @@ AREA_EVERY = 8
 EXPLICIT_LOSS_LIMIT = 1.0
 
 
+@numba.njit(cache=True, inline="always", error_model="numpy",
+            fastmath={"nsz", "arcp", "contract", "afn", "reassoc"})
+def _advance_area(n, p, u, a_now, a_next, inv_a, pk, dtc_h, ai, ai_prev, ratio_a, ra_loc, inv_loc,
+                  geo, kap_scale):  # pragma: no cover - compiled
+    """Continuity update of a moving tract (with the -dA/dt source) and the switch to the next areas.
+
+    Updates p, a_now, inv_a, pk, ai_prev, ratio_a, ra_loc in place; returns the glottal end's
+    (1 / A, kappa_geo, kappa) for the new areas (``geo`` = dt c / h_0, ``kap_scale`` = rho c).
+    """
+    for j in range(n):
+        p[j] = (a_now[j] * p[j] - dtc_h[j] * (u[j + 1] - u[j]) - (a_next[j] - a_now[j])) / a_next[j]
+    for j in range(n):
+        a_now[j] = a_next[j]
+        inv_a[j] = 1.0 / a_now[j]
+        pk[j] = dtc_h[j] * inv_a[j]
+    for i in range(n + 1):
+        ai_prev[i] = ai[i]
+    for i in range(n):
+        ratio_a[i] = 1.0
+        ra_loc[i] = inv_loc[i]
+    kap_geo = geo * inv_a[0]
+    return inv_a[0], kap_geo, kap_scale * kap_geo
+
+
 @numba.njit(cache=True, error_model="numpy", fastmath={"nsz", "arcp", "contract", "afn", "reassoc"})
 def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation, gl, ps_env,
             impulse, explicit, audio, flow, x1_out):  # pragma: no cover - compiled
@@ -272,20 +296,8 @@ def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation
                     for j in range(n):
                         p[j] -= pk[j] * (u[j + 1] - u[j])
                 else:
-                    for j in range(n):
-                        p[j] = (a_now[j] * p[j] - dtc_h[j] * (u[j + 1] - u[j]) - (a_next[j] - a_now[j])) / a_next[j]
-                    for j in range(n):
-                        a_now[j] = a_next[j]
-                        inv_a[j] = 1.0 / a_now[j]
-                        pk[j] = dtc_h[j] * inv_a[j]
-                    inv_s = inv_a[0]
-                    kap_geo = dt * c * inv_a[0] / h[0]
-                    kap = rc2 * kap_geo * inv_c
-                    for i in range(n + 1):
-                        ai_prev[i] = ai[i]
-                    for i in range(n):
-                        ratio_a[i] = 1.0
-                        ra_loc[i] = inv_loc[i]
+                    inv_s, kap_geo, kap = _advance_area(n, p, u, a_now, a_next, inv_a, pk, dtc_h, ai, ai_prev,
+                                                        ratio_a, ra_loc, inv_loc, dt * c / h[0], rc2 * inv_c)
             else:
                 # right-hand sides fused with the forward sweep (stored factorisation); u_0 is known
                 rr = u[1] * ratio_a[0] - gcoef[0] * (p[1] - p[0]) if n > 1 else 0.0
@@ -305,20 +317,8 @@ def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation
                 if moving:
                     for r in range(n - 2, -1, -1):
                         u[r + 1] = dp[r] - cp[r] * u[r + 2]
-                    for j in range(n):
-                        p[j] = (a_now[j] * p[j] - dtc_h[j] * (u[j + 1] - u[j]) - (a_next[j] - a_now[j])) / a_next[j]
-                    for j in range(n):
-                        a_now[j] = a_next[j]
-                        inv_a[j] = 1.0 / a_now[j]
-                        pk[j] = dtc_h[j] * inv_a[j]
-                    inv_s = inv_a[0]
-                    kap_geo = dt * c * inv_a[0] / h[0]
-                    kap = rc2 * kap_geo * inv_c
-                    for i in range(n + 1):
-                        ai_prev[i] = ai[i]
-                    for i in range(n):
-                        ratio_a[i] = 1.0
-                        ra_loc[i] = inv_loc[i]
+                    inv_s, kap_geo, kap = _advance_area(n, p, u, a_now, a_next, inv_a, pk, dtc_h, ai, ai_prev,
+                                                        ratio_a, ra_loc, inv_loc, dt * c / h[0], rc2 * inv_c)
                 else:
                     # back substitution fused with the continuity update of the cell above
                     for r in range(n - 2, -1, -1):
