@@ -52,6 +52,30 @@ def test_segment_writes_outputs_and_prints_metrics(files, capsys):
     assert [c.name for c in model.commands][-1] == "converge"
 
 
+def test_segment_with_similarity_prealign_and_brush_replays_bit_for_bit(files, capsys):
+    pytest.importorskip("SimpleITK")
+    d, src, tgt = files
+    clicks = d / "clicks2.json"
+    clicks.write_text(json.dumps([list(map(float, tgt.vertices[11]))]))
+    out = d / "out_prealign"
+    code = main(["segment", "--source-image", str(d / "src.nii.gz"), "--source-surface", str(d / "src.ply"),
+                 "--target", str(d / "tgt.nii.gz"), "--out", str(out), "--n-vertices", "642",
+                 "--prealign", "similarity", "--spring-brush-mm", "10", "--clicks", str(clicks),
+                 "--ground-truth", str(d / "tgt.ply"), *SMALL])
+    assert code == 0
+    dice = float(capsys.readouterr().out.split("Dice ")[1].split(" %")[0])
+    assert dice > 93.0
+    doc = json.loads((out / "session.json").read_text())
+    first = doc["commands"][0]
+    assert first["name"] == "prealign" and first["args"]["method"] == "similarity"
+    from workbench.imaging.io import read_surface
+
+    v, _ = read_surface(out / "surface.ply")
+    model = replay(out / "session.json")  # replay checks the final state hash: bit for bit
+    assert np.allclose(model.vertices, v, atol=1e-4)
+    assert model.params.spring_brush_mm == 10.0
+
+
 def test_segment_reports_bad_input(files, capsys):
     d, _, _ = files
     code = main(["segment", "--source-image", str(d / "src.nii.gz"), "--source-surface", str(d / "src.ply"),

@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     out.write(f"case: {name}; target {target.shape} voxels, {src.vertices.shape[0]} vertices "
               f"(prepared in {time.perf_counter() - t0:.1f} s)\n")
     if args.protocol:
-        from workbench.segmentation.protocol import PROTOCOL_ENGINE
+        from workbench.segmentation.protocol import PROTOCOL_ENGINE, PROTOCOL_PREALIGN
 
         params = EngineParams.from_dict(dict(PROTOCOL_ENGINE))
     else:
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         m2 = SegmentationModel(src, target, params)
         t3 = time.perf_counter()
         if args.protocol:
-            m2.apply("prealign")
+            m2.apply("prealign", method=PROTOCOL_PREALIGN)
             m2.set_mode("init")
             n = m2.converge(max_iterations=60)
             m2.set_mode("deform")

@@ -67,7 +67,8 @@ def cmd_segment(args: argparse.Namespace) -> int:
     model = SegmentationModel(source, target, params, inputs=inputs)
     t_load = time.perf_counter() - t0
     t1 = time.perf_counter()
-    model.auto_register(init_iterations=args.init_iterations, deform_iterations=args.deform_iterations)
+    model.auto_register(init_iterations=args.init_iterations, deform_iterations=args.deform_iterations,
+                        prealign=args.prealign)
     t_auto = time.perf_counter() - t1
     for c in clicks:
         model.add_spring(c["point"], c["stiffness"])
@@ -146,6 +147,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--ground-truth", help="label map or surface of the target, to print Dice and MHD")
     p.add_argument("--n-vertices", type=int, default=2502, help="remesh the source surface to this many vertices")
     p.add_argument("--init-iterations", type=int, default=150)
+    p.add_argument("--prealign", choices=("none", "translation", "rigid", "similarity"), default="none",
+                   help="coarse alignment before the initialisation mode: none (the surface starts where it lies "
+                        "in the source image), translation (image correlation), rigid or similarity (mutual "
+                        "information around the tongue; similarity adds a uniform scale)")
     p.add_argument("--deform-iterations", type=int, default=None, help="[max-iterations]")
     p.add_argument("--click-iterations", type=int, default=100)
     p.add_argument("--surface-format", choices=["ply", "stl", "obj"], default="ply")

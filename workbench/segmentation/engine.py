@@ -95,6 +95,7 @@ class RunArgs(_Strict):
 class PrealignArgs(_Strict):
     range_mm: float = Field(default=15.0, gt=0, le=100)
     step_mm: float = Field(default=5.0, gt=0)
+    method: Literal["translation", "rigid", "similarity"] = "translation"
 
 
 class ConvergeArgs(_Strict):
@@ -366,8 +367,8 @@ class SegmentationModel(CommandModel):
         inside = vals[ok[:, 0], 0]
         if inside.size == 0:
             return np.full((x.shape[0], 2 * s + 1), np.nan)
-        mu = float(np.median(inside))
         floor = REGION_SIGMA_FLOOR * self._percentile99(feat)
+        mu = float(np.median(inside))
         sigma = max(float(1.4826 * np.median(np.abs(inside - mu))), floor, 1e-9)
         k_in = max(1, int(round(p.region_inside_mm / h)))
         k_out = max(1, int(round(p.region_outside_mm / h)))
@@ -431,6 +432,8 @@ class SegmentationModel(CommandModel):
             pulls.append((self._drag.vertex, np.asarray(self._drag.point), p.drag_stiffness, float(x.shape[0])))
         if pulls:
             weights = np.ones(x.shape[0])
+            if p.spring_brush_mm > 0 and self._springs:
+                y += self._brush(x, pulls[:len(self._springs)], p.spring_brush_mm)
             for v, pt, k, w in pulls:
                 y[v] += k * (pt - x[v])
                 weights[v] = max(weights[v], w)
@@ -454,6 +457,22 @@ class SegmentationModel(CommandModel):
         })
         if len(self.history) > 20000:
             del self.history[:10000]
+
+    @staticmethod
+    def _brush(x: FloatArray, pulls: list[tuple[int, np.ndarray, float, float]], radius: float) -> FloatArray:
+        """(n, 3) mm: each spring's pull k (point - x_v) spread over the vertices within ``radius`` mm of its
+        vertex with the weight (1 - (d / radius)^2)^2; where brushes overlap the pulls are averaged
+        (weights summing past 1 are normalised). The springs' own vertices get nothing here."""
+        acc = np.zeros_like(x)
+        wsum = np.zeros(x.shape[0])
+        for v, pt, k, _ in pulls:
+            d2 = np.einsum("ij,ij->i", x - x[v], x - x[v]) / (radius * radius)
+            g = np.clip(1.0 - d2, 0.0, None) ** 2
+            acc += g[:, None] * (k * (pt - x[v]))[None, :]
+            wsum += g
+        acc /= np.maximum(wsum, 1.0)[:, None]
+        acc[[v for v, _, _, _ in pulls]] = 0.0
+        return acc
 
     def advance_to(self, iteration: int) -> None:
         if iteration < self._iteration:
@@ -489,6 +508,9 @@ class SegmentationModel(CommandModel):
         params = self.params.to_dict()
         if params["similarity"] != "region":  # the region measure's settings have no effect then
             params = {k: v for k, v in params.items() if not k.startswith("region_")}
+        for late in ("spring_brush_mm",):  # added later: at 0, sessions made before it hash as they did
+            if late in params and params[late] == 0:
+                del params[late]
         cfg = json.dumps({
             "mode": self._mode, "params": params,
             "springs": [s.to_dict() for s in self.springs], "next": self._next_spring_id,
@@ -569,9 +591,23 @@ class SegmentationModel(CommandModel):
             v = self._nearest_vertex(pt)
         self._drag = Drag(tuple(float(c) for c in pt), v)  # type: ignore[arg-type]
 
-    def _cmd_prealign(self, range_mm: float = 15.0, step_mm: float = 5.0) -> list[float]:
-        from workbench.segmentation.prealign import translation_prealign
+    def _cmd_prealign(self, range_mm: float = 15.0, step_mm: float = 5.0,
+                      method: str = "translation") -> list[float]:
+        """Coarse automatic alignment. "translation": the translation (within +-range_mm) that best
+        correlates the source image around the surface with the target, added to the current pose;
+        returns it (3,) mm. "rigid" / "similarity": a mutual-information registration of the source
+        image onto the target around the tongue (:func:`~workbench.segmentation.prealign.rigid_prealign`;
+        "similarity" adds a uniform scale, which the shape-matching reference takes on too); it replaces
+        the current pose; returns the (3, 4) source-to-target matrix, row by row."""
+        from workbench.segmentation.prealign import rigid_prealign, translation_prealign
 
+        if method in ("rigid", "similarity"):
+            m = rigid_prealign(self.source.image, self._rest, self._faces, self.target,
+                               scaling=method == "similarity")
+            rot, t = m[:3, :3], m[:3, 3]
+            self._x = self._rest @ rot.T + t
+            self._xr = self._xr @ rot.T + t
+            return [float(c) for c in m[:3].ravel()]
         nrm = pr.vertex_normals(self._x, self._faces, self._incidence)
         # the source image is sampled where the surface lies in the source (rest) frame
         shift = self._x.mean(axis=0) - self._rest.mean(axis=0)
@@ -611,12 +647,13 @@ class SegmentationModel(CommandModel):
         return int(self.apply("converge", max_iterations=max_iterations, tolerance_mm=tolerance_mm))
 
     def auto_register(self, init_iterations: int = 60, deform_iterations: int | None = None,
-                      prealign: bool = False) -> int:
-        """[Translation prealignment,] initialisation (rigid) then deformation to convergence; returns the
-        iterations run."""
+                      prealign: bool | str = False) -> int:
+        """[Prealignment,] initialisation (rigid) then deformation to convergence; returns the iterations
+        run. ``prealign``: False / None / "none" (no prealignment), True or "translation", "rigid"."""
         start = self._iteration
-        if prealign:
-            self.apply("prealign")
+        if prealign not in (False, None, "none"):
+            method = "translation" if prealign is True else str(prealign)
+            self.apply("prealign", method=method)
         self.set_mode("init")
         self.converge(max_iterations=init_iterations)
         self.set_mode("deform")

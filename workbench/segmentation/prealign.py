@@ -72,3 +72,82 @@ def translation_prealign(source: Volume, vertices: FloatArray, normals: FloatArr
                     if sc > best + 1e-12:
                         best, best_t = sc, t
     return best_t, best
+
+
+def _crop(volume: Volume, lo: FloatArray, hi: FloatArray) -> Volume:
+    """The part of ``volume`` whose voxels lie in the world box [lo, hi] (mm), with its own affine."""
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    ijk = volume.world_to_voxel(corners)
+    a = np.clip(np.floor(ijk.min(axis=0)).astype(int), 0, np.array(volume.shape) - 1)
+    b = np.clip(np.ceil(ijk.max(axis=0)).astype(int) + 1, a + 1, np.array(volume.shape))
+    affine = volume.affine.copy()
+    affine[:3, 3] = volume.voxel_to_world(a[None].astype(np.float64))[0]
+    data = np.asarray(volume.data)[a[0]:b[0], a[1]:b[1], a[2]:b[2]]
+    return Volume(np.ascontiguousarray(data), affine, dict(volume.metadata))
+
+
+def rigid_prealign(source: Volume, vertices: FloatArray, faces: np.ndarray, target: Volume,
+                   margin_mm: float = 10.0, iterations: int = 100, sampling: float = 0.2,
+                   shrink: tuple[int, ...] = (4, 2), seed: int = 1, scaling: bool = False) -> FloatArray:
+    """Rigid (6 DOF; with ``scaling`` 7, a uniform scale added) mutual-information registration of the
+    source image onto the target, restricted to the source tongue and a ``margin_mm`` band around it;
+    returns the (4, 4) matrix that maps source world points (RAS mm) to target world points.
+
+    vertices (n, 3) mm, faces (m, 3): the source surface where it lies in the source image. Mattes mutual
+    information tolerates the contrast, gain and bias differences between scanners that defeat a plain
+    correlation. Needs SimpleITK.
+    """
+    try:
+        import SimpleITK as sitk
+    except ImportError as exc:  # pragma: no cover
+        from workbench.errors import MissingDependencyError
+        raise MissingDependencyError("the rigid prealignment needs SimpleITK (pip install SimpleITK)") from exc
+    from workbench.imaging.phantom.atlas import _to_sitk
+    from workbench.segmentation.metrics import rasterize
+
+    if not margin_mm > 0 or not iterations >= 1 or not 0 < sampling <= 1:
+        raise InputError("rigid prealign: margin, iterations and sampling must be positive (sampling <= 1)",
+                         "prealign")
+    inside = np.asarray(rasterize(vertices, faces, source).data).astype(bool)
+    if not inside.any():
+        raise InputError("the source surface encloses no voxel of the source image", "source_surface")
+    far = ndi.distance_transform_edt(~inside, sampling=source.spacing)
+    lo = vertices.min(axis=0) - margin_mm - 15.0
+    hi = vertices.max(axis=0) + margin_mm + 15.0
+    src_box = _crop(source, lo, hi)
+    mask = _crop(Volume((far <= margin_mm).astype(np.uint8), source.affine.copy(), {"kind": "labels"}), lo, hi)
+    fixed = _to_sitk(_crop(target, lo, hi))
+    moving = _to_sitk(src_box)
+    flip = np.array([-1.0, -1.0, 1.0])
+    centre = vertices.mean(axis=0) * flip  # LPS
+    tf = sitk.Similarity3DTransform() if scaling else sitk.Euler3DTransform()
+    tf.SetCenter([float(c) for c in centre])
+    reg = sitk.ImageRegistrationMethod()
+    reg.SetMetricAsMattesMutualInformation(numberOfHistogramBins=32)
+    reg.SetMetricMovingMask(_to_sitk(mask, np.uint8))
+    reg.SetMetricSamplingStrategy(reg.RANDOM)
+    reg.SetMetricSamplingPercentage(sampling, seed)
+    reg.SetInterpolator(sitk.sitkLinear)
+    reg.SetShrinkFactorsPerLevel(list(shrink))
+    reg.SetSmoothingSigmasPerLevel([float(k) / 2.0 for k in shrink])
+    reg.SmoothingSigmasAreSpecifiedInPhysicalUnitsOn()
+    reg.SetOptimizerAsRegularStepGradientDescent(learningRate=2.0, minStep=1e-3, numberOfIterations=iterations,
+                                                 relaxationFactor=0.6, gradientMagnitudeTolerance=1e-8)
+    reg.SetOptimizerScalesFromPhysicalShift()
+    reg.SetInitialTransform(tf, inPlace=True)
+    # one thread: the metric's sums run in one order, so the result (and a session) repeats bit for bit
+    threads = sitk.ProcessObject.GetGlobalDefaultNumberOfThreads()
+    sitk.ProcessObject.SetGlobalDefaultNumberOfThreads(1)
+    try:
+        reg.Execute(fixed, moving)
+    finally:
+        sitk.ProcessObject.SetGlobalDefaultNumberOfThreads(threads)
+    # the transform maps target (fixed) LPS points to source (moving) LPS points; invert it, in RAS
+    r = np.asarray(tf.GetMatrix(), dtype=np.float64).reshape(3, 3)
+    c = np.asarray(tf.GetCenter(), dtype=np.float64)
+    t = np.asarray(tf.GetTranslation(), dtype=np.float64)
+    f = np.diag(flip)
+    fwd = np.eye(4)  # target RAS -> source RAS
+    fwd[:3, :3] = f @ r @ f
+    fwd[:3, 3] = f @ (r @ (-c) + c + t)
+    return np.linalg.inv(fwd)

@@ -30,10 +30,12 @@ log = logging.getLogger(__name__)
 #: engine parameters of the protocol (the thesis' fixed values, plus the damping and profile settings
 #: tuned on the synthetic cohort; see the README)
 PROTOCOL_ENGINE: dict[str, Any] = {
-    "init_transform": "rigid", "similarity": "region", "profile_length": 20, "alpha_e": 0.5, "global_blend": 0.1,
-    "min_gain": 0.05,
-    "spring_stiffness": 1.0, "spring_weight": 100.0,
+    "init_transform": "similarity", "clusters": 150, "similarity": "region", "profile_length": 20,
+    "alpha_e": 0.5, "global_blend": 0.1, "min_gain": 0.05,
+    "spring_stiffness": 1.0, "spring_weight": 100.0, "spring_brush_mm": 20.0,
 }
+#: how the protocol's runs are prealigned before the initialisation mode (see ``prealign`` in the engine)
+PROTOCOL_PREALIGN = "similarity"
 
 SWEEPS: dict[str, list[Any]] = {
     "clusters": [1, 50, 150, 300, 600],
@@ -117,8 +119,9 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
 
     initial = measure()
     t0 = time.perf_counter()
-    if params.get("prealign", True):
-        model.apply("prealign")
+    prealign = params.get("prealign", PROTOCOL_PREALIGN)
+    if prealign not in (False, None, "none"):
+        model.apply("prealign", method="translation" if prealign is True else prealign)
     model.set_mode("init")
     n_init = model.converge(max_iterations=int(params.get("init_iterations", 60)))
     model.set_mode("deform")
