@@ -270,6 +270,22 @@ def test_drag_spring_in_initialisation_mode(app):
     assert _wait(lambda: app.state.frame.drag is None)
 
 
+def test_auto_align_button_runs_the_similarity_prealignment(app):
+    pytest.importorskip("SimpleITK")
+    from workbench.segmentation.metrics import mhd
+
+    tgt = app.state.truth
+    model = app.state.model
+    before = mhd(model.vertices, tgt.vertices, model.faces, tgt.faces)
+    n = len(model.commands)
+    press(app.align_button)
+    assert _wait(lambda: len(model.commands) > n, 30.0)
+    assert model.commands[-1].name == "prealign" and model.commands[-1].args["method"] == "similarity"
+    assert _wait(lambda: app.state.frame.iteration >= 0 and np.array_equal(app.state.frame.vertices, model.vertices))
+    after = mhd(model.vertices, tgt.vertices, model.faces, tgt.faces)
+    assert after < 0.6 * before  # the blob pair's shift, rotation and scale are mostly taken out
+
+
 def test_autosave_log_replays_to_the_last_command(app):
     from workbench.sessions.replay import replay
 

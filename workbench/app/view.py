@@ -35,7 +35,7 @@ SPRING_COLOR = (60, 220, 255)
 SELECTED_COLOR = (255, 60, 200)
 DRAG_COLOR = (120, 255, 120)
 #: Parameters shown in the GUI, when the engine's EngineParams has them.
-PARAM_FIELDS = ("clusters", "radius_mm", "search_range", "alpha_i", "alpha_e", "spring_stiffness")
+PARAM_FIELDS = ("clusters", "radius_mm", "search_range", "alpha_i", "alpha_e", "spring_stiffness", "spring_brush_mm")
 LAYOUTS = ("3D", "axial", "coronal", "sagittal")
 
 
@@ -275,6 +275,15 @@ class WorkbenchApp:
                         "set_mode", mode=self.mode.value, clusters=int(self.mode_clusters.value)
                     ),
                     ev.client,
+                )
+            )
+            self.align_button = gui.add_button(
+                "Auto-align (mutual information)",
+                hint="rigid + uniform scale registration of the source image onto the target around the tongue",
+            )
+            self.align_button.on_click(
+                lambda ev: self._guarded(
+                    lambda: self.state.submit("prealign", method="similarity"), ev.client, busy="Aligning the source"
                 )
             )
             self.drag = gui.add_checkbox("Clicks move the drag spring", False, hint="initialisation mode")

@@ -53,9 +53,10 @@ def _to_sitk(volume: Volume, dtype: type = np.float32) -> Any:
 
 def register_labels(source_image: Volume, source_labels: Volume, target_image: Volume,
                     target_labels: Volume | None = None, *, bspline_mesh: int = 5,
-                    iterations: int = 60, sampling: float = 0.1, seed: int = 0) -> AtlasResult:
+                    iterations: int = 60, sampling: float = 0.1, seed: int = 1) -> AtlasResult:
     """Registers ``source_image`` to ``target_image`` (affine, then B-spline with ``bspline_mesh`` control
-    cells per axis; Mattes MI with ``sampling`` of the voxels) and warps ``source_labels`` (nearest neighbour)."""
+    cells per axis; Mattes MI with ``sampling`` of the voxels, drawn with ``seed``; SimpleITK reads a seed
+    of 0 as "from the wall clock") and warps ``source_labels`` (nearest neighbour)."""
     try:
         import SimpleITK as sitk
     except ImportError as exc:  # pragma: no cover
