@@ -367,8 +367,8 @@ class SegmentationModel(CommandModel):
         inside = vals[ok[:, 0], 0]
         if inside.size == 0:
             return np.full((x.shape[0], 2 * s + 1), np.nan)
-        floor = REGION_SIGMA_FLOOR * self._percentile99(feat)
         mu = float(np.median(inside))
+        floor = REGION_SIGMA_FLOOR * self._percentile99(feat)
         sigma = max(float(1.4826 * np.median(np.abs(inside - mu))), floor, 1e-9)
         k_in = max(1, int(round(p.region_inside_mm / h)))
         k_out = max(1, int(round(p.region_outside_mm / h)))
@@ -649,10 +649,12 @@ class SegmentationModel(CommandModel):
     def auto_register(self, init_iterations: int = 60, deform_iterations: int | None = None,
                       prealign: bool | str = False) -> int:
         """[Prealignment,] initialisation (rigid) then deformation to convergence; returns the iterations
-        run. ``prealign``: False / None / "none" (no prealignment), True or "translation", "rigid"."""
+        run. ``prealign``: see :func:`~workbench.segmentation.prealign.prealign_method`."""
+        from workbench.segmentation.prealign import prealign_method
+
         start = self._iteration
-        if prealign not in (False, None, "none"):
-            method = "translation" if prealign is True else str(prealign)
+        method = prealign_method(prealign)
+        if method is not None:
             self.apply("prealign", method=method)
         self.set_mode("init")
         self.converge(max_iterations=init_iterations)

@@ -74,6 +74,14 @@ def translation_prealign(source: Volume, vertices: FloatArray, normals: FloatArr
     return best_t, best
 
 
+def prealign_method(value: bool | str | None) -> str | None:
+    """The ``prealign`` command's method for a switch value: False, None or "none" -> None (no
+    prealignment); True -> "translation"; a method name as it is."""
+    if value is None or value is False or value == "none":
+        return None
+    return "translation" if value is True else str(value)
+
+
 def _crop(volume: Volume, lo: FloatArray, hi: FloatArray) -> Volume:
     """The part of ``volume`` whose voxels lie in the world box [lo, hi] (mm), with its own affine."""
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])

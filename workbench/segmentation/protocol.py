@@ -93,6 +93,7 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
     from workbench.segmentation.engine import SegmentationModel
     from workbench.segmentation.oracle import Oracle, run_oracle
     from workbench.segmentation.params import EngineParams
+    from workbench.segmentation.prealign import prealign_method
     from workbench.segmentation.source import SourceModel
 
     t_start = time.perf_counter()
@@ -119,9 +120,9 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
 
     initial = measure()
     t0 = time.perf_counter()
-    prealign = params.get("prealign", PROTOCOL_PREALIGN)
-    if prealign not in (False, None, "none"):
-        model.apply("prealign", method="translation" if prealign is True else prealign)
+    method = prealign_method(params.get("prealign", PROTOCOL_PREALIGN))
+    if method is not None:
+        model.apply("prealign", method=method)
     model.set_mode("init")
     n_init = model.converge(max_iterations=int(params.get("init_iterations", 60)))
     model.set_mode("deform")
