@@ -281,7 +281,7 @@ def test_auto_align_button_runs_the_similarity_prealignment(app):
     press(app.align_button)
     assert _wait(lambda: len(model.commands) > n, 30.0)
     assert model.commands[-1].name == "prealign" and model.commands[-1].args["method"] == "similarity"
-    assert _wait(lambda: app.state.frame.iteration >= 0 and np.array_equal(app.state.frame.vertices, model.vertices))
+    assert _wait(lambda: np.array_equal(app.state.frame.vertices, model.vertices))  # the view shows the pose
     after = mhd(model.vertices, tgt.vertices, model.faces, tgt.faces)
     assert after < 0.6 * before  # the blob pair's shift, rotation and scale are mostly taken out
 

@@ -116,14 +116,14 @@ def rigid_prealign(source: Volume, vertices: FloatArray, faces: np.ndarray, targ
     if not margin_mm > 0 or not iterations >= 1 or not 0 < sampling <= 1:
         raise InputError("rigid prealign: margin, iterations and sampling must be positive (sampling <= 1)",
                          "prealign")
-    inside = np.asarray(rasterize(vertices, faces, source).data).astype(bool)
-    if not inside.any():
-        raise InputError("the source surface encloses no voxel of the source image", "source_surface")
-    far = ndi.distance_transform_edt(~inside, sampling=source.spacing)
     lo = vertices.min(axis=0) - margin_mm - 15.0
     hi = vertices.max(axis=0) + margin_mm + 15.0
     src_box = _crop(source, lo, hi)
-    mask = _crop(Volume((far <= margin_mm).astype(np.uint8), source.affine.copy(), {"kind": "labels"}), lo, hi)
+    inside = np.asarray(rasterize(vertices, faces, src_box).data).astype(bool)
+    if not inside.any():
+        raise InputError("the source surface encloses no voxel of the source image", "source_surface")
+    far = ndi.distance_transform_edt(~inside, sampling=src_box.spacing)
+    mask = Volume((far <= margin_mm).astype(np.uint8), src_box.affine.copy(), {"kind": "labels"})
     fixed = _to_sitk(_crop(target, lo, hi))
     moving = _to_sitk(src_box)
     flip = np.array([-1.0, -1.0, 1.0])
