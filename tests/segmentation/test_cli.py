@@ -100,3 +100,37 @@ def test_run_one_returns_metrics(files, tmp_path):
     assert res["clicks"] <= 2 and len(res["curve_dice"]) == res["clicks"] + 1
     assert 0 < res["after_mhd"] < res["initial_mhd"]
     assert list((tmp_path / "cache").glob("*.npz"))
+
+
+def test_shape_prior_command_and_segment_with_it(files, capsys, tmp_path):
+    from workbench.imaging.io import write_surface
+    from workbench.segmentation.shape_prior import ShapePrior
+
+    d, src, tgt = files
+    others = []
+    for i, s in enumerate((1.1, 0.9)):
+        p = tmp_path / f"other{i}.ply"
+        write_surface(tgt.vertices * np.array([s, 1.0, 1.0]), tgt.faces, p)
+        others.append(str(p))
+    prior_path = tmp_path / "prior.npz"
+    assert main(["shape-prior", "--source-surface", str(d / "src.ply"), "--surfaces", *others,
+                 "--n-vertices", "642", "--out", str(prior_path)]) == 0
+    text = capsys.readouterr().out
+    assert "shape prior of 3 shapes on 642 vertices: 2 modes" in text
+    prior = ShapePrior.load(prior_path)
+    out = tmp_path / "seg"
+    assert main(["segment", "--source-image", str(d / "src.nii.gz"), "--source-surface", str(d / "src.ply"),
+                 "--target", str(d / "tgt.nii.gz"), "--out", str(out), "--n-vertices", "642",
+                 "--prior", str(prior_path), "--prior-blend", "0.3", "--ground-truth", str(d / "tgt.ply"),
+                 *SMALL]) == 0
+    dice = float(capsys.readouterr().out.split("Dice ")[1].split(" %")[0])
+    assert dice > 90.0
+    doc = json.loads((out / "session.json").read_text())
+    assert doc["inputs"]["prior"]["sha256"] == prior.sha256()
+    model = replay(out / "session.json")  # bit for bit, with the prior read back from its file
+    assert model.source.prior is not None and model.source.prior.sha256() == prior.sha256()
+    # a prior made on another mesh is refused with a message, before anything is written
+    assert main(["segment", "--source-image", str(d / "src.nii.gz"), "--source-surface", str(d / "src.ply"),
+                 "--target", str(d / "tgt.nii.gz"), "--out", str(tmp_path / "bad"), "--n-vertices", "500",
+                 "--prior", str(prior_path), "--prior-blend", "0.3"]) == 2
+    assert "shape prior" in capsys.readouterr().err and not (tmp_path / "bad").exists()

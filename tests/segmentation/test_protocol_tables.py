@@ -33,6 +33,12 @@ def test_plan_pairs_every_member_with_every_other_within_groups(tmp_path):
     sweep = [t for t in tasks if t["tag"].startswith("sweep:")]
     assert len(sweep) == sum(len(v) for v in P.SWEEPS.values()) * 2
     assert all(t["budget"] == 0 for t in sweep)
+    # each run's shape prior: the group's other members, never the target (nor the source: it joins itself)
+    for t in main + sweep:
+        ids = {p.split("/")[-2] for p in t["training"]}
+        assert ids == {f"{t['target']['id'][0]}{i:02d}" for i in (1, 2, 3)} - {t["source"]["id"], t["target"]["id"]}
+    assert all(not t["training"] for t in P.plan(tmp_path, sweep=False, prior=False))
+    assert P.task_key(main[0]) != P.task_key({**main[0], "training": []})
 
 
 def _result(group, before, after, tag="main", **extra):

@@ -64,6 +64,14 @@ def cmd_segment(args: argparse.Namespace) -> int:
     source = SourceModel.from_files(args.source_image, args.source_surface, n_vertices=args.n_vertices)
     target = read_volume(args.target)
     inputs = {**source.origin, "target": {"path": str(Path(args.target).resolve())}}
+    if args.prior:
+        from workbench.segmentation.shape_prior import ShapePrior
+
+        source.prior = ShapePrior.load(args.prior)
+        source.check_prior(source.prior)
+        inputs["prior"] = {"path": str(Path(args.prior).resolve())}
+        if params.prior_blend == 0:
+            print("note: --prior given but --prior-blend is 0, so the prior has no effect")
     model = SegmentationModel(source, target, params, inputs=inputs)
     t_load = time.perf_counter() - t0
     t1 = time.perf_counter()
@@ -108,6 +116,30 @@ def cmd_segment(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_shape_prior(args: argparse.Namespace) -> int:
+    from workbench.imaging.io import read_surface
+    from workbench.segmentation.remesh import check_closed_surface, remesh
+    from workbench.segmentation.shape_prior import build_prior
+
+    v, f = read_surface(args.source_surface)
+    v, f = check_closed_surface(v, f, "source surface")
+    if args.n_vertices and args.n_vertices != v.shape[0]:
+        v, f = remesh(v, f, args.n_vertices, source="source surface")
+    v, f = check_closed_surface(v, f, "source surface")
+    training = []
+    for path in args.surfaces:
+        tv, tf = read_surface(path)
+        training.append(check_closed_surface(tv, tf, str(path)))
+    t0 = time.perf_counter()
+    prior = build_prior(v, f, training, max_modes=args.max_modes, limit=args.limit, progress=True)
+    out = prior.save(args.out)
+    print(f"shape prior of {1 + len(training)} shapes on {v.shape[0]} vertices: {prior.modes.shape[0]} modes, "
+          f"RMS vertex displacement of 1 SD per mode {', '.join(f'{s:.2f}' for s in prior.sdev / v.shape[0] ** 0.5)} "
+          f"mm; "
+          f"{time.perf_counter() - t0:.1f} s; wrote {out}")
+    return 0
+
+
 def cmd_protocol(args: argparse.Namespace) -> int:
     from workbench.segmentation.protocol import report, run_protocol
 
@@ -119,7 +151,8 @@ def cmd_protocol(args: argparse.Namespace) -> int:
             raise InputError("--cohort is required (unless --report)", "--cohort")
         res = run_protocol(args.cohort, args.out, workers=args.workers, quick=args.quick,
                            sweep=not args.no_sweep, budget=args.budget, figures_dir=args.figures,
-                           sweep_pairs=args.sweep_pairs, curve=not args.no_curve, subjects=args.subjects)
+                           sweep_pairs=args.sweep_pairs, curve=not args.no_curve, subjects=args.subjects,
+                           prior=not args.no_prior)
     wall = res.get("wall_seconds")
     took = f" in {wall:.0f} s" if isinstance(wall, (int, float)) and wall == wall else ""
     print(f"{res['runs']} runs ({res['failed']} failed){took}; tables in {res['out']}")
@@ -154,8 +187,20 @@ def register(subparsers: Any) -> None:
     p.add_argument("--deform-iterations", type=int, default=None, help="[max-iterations]")
     p.add_argument("--click-iterations", type=int, default=100)
     p.add_argument("--surface-format", choices=["ply", "stl", "obj"], default="ply")
+    p.add_argument("--prior", help="statistical shape prior (.npz from `workbench shape-prior`) built on this "
+                                   "source; it acts with --prior-blend > 0")
     _add_engine_args(p)
     p.set_defaults(func=cmd_segment)
+
+    p = subparsers.add_parser("shape-prior", help="build a statistical shape prior on a source surface from "
+                                                  "other expert surfaces")
+    p.add_argument("--source-surface", required=True, help="the source surface (STL, PLY, OBJ), mm")
+    p.add_argument("--surfaces", nargs="+", required=True, help="training surfaces (other subjects' tongues)")
+    p.add_argument("--n-vertices", type=int, default=2502, help="remesh the source as `workbench segment` does")
+    p.add_argument("--max-modes", type=int, default=None, help="keep at most this many modes [all]")
+    p.add_argument("--limit", type=float, default=2.5, help="mode coefficients are bounded to +-limit SD [2.5]")
+    p.add_argument("--out", required=True, help="output .npz")
+    p.set_defaults(func=cmd_shape_prior)
 
     p = subparsers.add_parser("protocol", help="evaluation protocols on a cohort")
     sub = p.add_subparsers(dest="protocol", metavar="NAME", required=True)
@@ -172,6 +217,9 @@ def register(subparsers: Any) -> None:
     q.add_argument("--report", action="store_true",
                    help="only write tables and figures from --out's runs.jsonl (e.g. of an interrupted run)")
     q.add_argument("--no-curve", action="store_true", help="measure only before and after the clicks (faster)")
+    q.add_argument("--no-prior", action="store_true",
+                   help="no statistical shape prior (by default each run's prior comes from its group's other "
+                        "members, never the target)")
     q.set_defaults(func=cmd_protocol)
 
 

@@ -131,6 +131,10 @@ BUILTIN_MEASURES = ("ncc", "region")
 REGION_SIGMA_FLOOR = 0.04
 
 
+#: weight of a vertex without image evidence in the shape prior's fit (1 + this for a clear edge)
+PRIOR_EVIDENCE_FLOOR = 0.2
+
+
 def _gain_ok(scores: FloatArray, best: np.ndarray, wvalid: np.ndarray, s: int, min_gain: float) -> np.ndarray:
     """(n,) bool: the best shift is zero or beats the unshifted window's score by ``min_gain``."""
     rows = np.arange(best.shape[0])
@@ -410,7 +414,7 @@ class SegmentationModel(CommandModel):
     def _iterate(self) -> None:
         p = self.params
         x = self._x
-        disp, ok, _ = self.external_targets()
+        disp, ok, scores = self.external_targets()
         weights = None
         pulls: list[tuple[int, np.ndarray, float, float]] = []
         if self._springs:
@@ -443,6 +447,9 @@ class SegmentationModel(CommandModel):
             whole = self._clustercache.setdefault(("init",), single_cluster(x.shape[0]))
             g_all, _, _ = fit_goals(whole, y, self._xr, weights, scaling=p.init_transform == "similarity")
             goals = (1.0 - p.global_blend) * goals + p.global_blend * g_all
+        if self._mode == "deform" and p.prior_blend > 0 and self.source.prior is not None:
+            # the statistical shape model's closest shape (pose + bounded modes), clicks weighted as in the fits
+            goals = self._prior_goals(goals, y, scores, weights, p.prior_blend)
         alpha_i = 1.0 if self._mode == "init" else p.alpha_i
         new = y + alpha_i * (goals - y)
         if self._mode == "deform" and p.plastic > 0:
@@ -457,6 +464,28 @@ class SegmentationModel(CommandModel):
         })
         if len(self.history) > 20000:
             del self.history[:10000]
+
+    def _prior_goals(self, goals: FloatArray, y: FloatArray, scores: FloatArray, weights: FloatArray | None,
+                     blend: float) -> FloatArray:
+        """Goals (n, 3) blended toward the shape prior's fit where the image shows little.
+
+        The evidence e_i in [0, 1] of vertex i is its best similarity score (clipped; none = 0). The prior
+        (pose + bounded modes) is fitted to the pulled positions ``y`` (n, 3) with the weights
+        (PRIOR_EVIDENCE_FLOOR + e_i) x the vertex weights (clicks count as in the cluster fits), and vertex
+        i's goal moves a fraction blend x (1 - e_i) toward that fit: visible boundary follows the image,
+        invisible boundary the statistics of the training shapes.
+        """
+        assert self.source.prior is not None
+        n = y.shape[0]
+        if scores.size:
+            finite = np.where(np.isfinite(scores), scores, -np.inf)
+            ev = np.clip(finite.max(axis=1), 0.0, 1.0)
+        else:
+            ev = np.zeros(n)
+        w = (PRIOR_EVIDENCE_FLOOR + ev) * (1.0 if weights is None else weights)
+        g_prior = self.source.prior.fit(y, w)
+        wb = blend * (1.0 - ev)
+        return (1.0 - wb[:, None]) * goals + wb[:, None] * g_prior  # type: ignore[no-any-return]
 
     @staticmethod
     def _brush(x: FloatArray, pulls: list[tuple[int, np.ndarray, float, float]], radius: float) -> FloatArray:
@@ -508,7 +537,7 @@ class SegmentationModel(CommandModel):
         params = self.params.to_dict()
         if params["similarity"] != "region":  # the region measure's settings have no effect then
             params = {k: v for k, v in params.items() if not k.startswith("region_")}
-        for late in ("spring_brush_mm",):  # added later: at 0, sessions made before it hash as they did
+        for late in ("spring_brush_mm", "prior_blend"):  # added later: at 0, sessions made before it hash as they did
             if late in params and params[late] == 0:
                 del params[late]
         cfg = json.dumps({
@@ -522,6 +551,8 @@ class SegmentationModel(CommandModel):
     def _session_inputs(self) -> dict[str, Any]:
         sums = {"source_image": self.source.image_sha256, "source_surface": self.source.original_sha256,
                 "target": self._target_sha}
+        if self.source.prior is not None:
+            sums["prior"] = self.source.prior.sha256()
         out: dict[str, Any] = {}
         for role, sha in sums.items():
             desc = dict(self._inputs_desc.get(role, {}))

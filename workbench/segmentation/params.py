@@ -48,6 +48,10 @@ class EngineParams:
         this distance): the expert's click overrides the image locally (0 = no fading).
     spring_brush_mm: a click moves a patch: the spring's pull on its vertex is also applied to the
         vertices within this distance, fading smoothly to zero at it (0 = the vertex alone, the thesis).
+    prior_blend: in deformation mode, weight in [0, 1) of the source's statistical shape prior
+        (:mod:`~workbench.segmentation.shape_prior`): a vertex's goal moves prior_blend x (1 - e) toward
+        the prior's fit, e in [0, 1] being the image evidence there (its best similarity score), so the
+        prior fills in where the boundary is invisible; no effect without a prior (0 = the thesis).
     region_inside_mm, region_outside_mm: lengths of the profile inside / outside a boundary candidate
         that the "region" measure compares with the tongue's interior intensity, mm (> 0).
     region_min_score: a "region" shift is applied only if its score reaches this, in [-1, 1].
@@ -77,6 +81,7 @@ class EngineParams:
     min_gain: float = 0.0
     spring_radius_mm: float = 8.0
     spring_brush_mm: float = 0.0
+    prior_blend: float = 0.0
     region_inside_mm: float = 5.0
     region_outside_mm: float = 5.0
     region_min_score: float = 0.1
@@ -95,7 +100,7 @@ class EngineParams:
                     raise bad(name, "must be an integer")
         for name in ("radius_mm", "profile_spacing_mm", "alpha_e", "alpha_i", "spring_stiffness", "spring_weight",
                      "drag_stiffness", "plastic", "blur_sigma_mm", "min_similarity", "tolerance_mm", "global_blend",
-                     "min_gain", "spring_radius_mm", "spring_brush_mm", "region_inside_mm",
+                     "min_gain", "spring_radius_mm", "spring_brush_mm", "prior_blend", "region_inside_mm",
                      "region_outside_mm", "region_min_score", "region_outward_gain"):
             v = getattr(self, name)
             if v is None and name == "profile_spacing_mm":
@@ -142,6 +147,8 @@ class EngineParams:
             raise bad("spring_radius_mm", "must be >= 0")
         if not self.spring_brush_mm >= 0:
             raise bad("spring_brush_mm", "must be >= 0")
+        if not 0 <= self.prior_blend < 1 or not 0 <= self.global_blend + self.prior_blend < 1:
+            raise bad("prior_blend", "must be in [0, 1), and with global_blend below 1")
         if not self.min_gain >= 0:
             raise bad("min_gain", "must be >= 0")
         for name in ("region_inside_mm", "region_outside_mm"):

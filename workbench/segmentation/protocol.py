@@ -108,6 +108,19 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
     origin = {"source_image": {"path": str(src["image"])}, "source_surface": {"path": str(src["surface"])},
               "target": {"path": str(tgt["image"])}}
     source = SourceModel(source_image, sv, sf, None, origin)
+    t_prior = 0.0
+    if params.get("training"):
+        from workbench.segmentation.shape_prior import build_prior
+
+        t_p = time.perf_counter()
+        source.prior = build_prior(source.vertices, source.faces,
+                                   [_load_surface(p) for p in params["training"]], cache_dir=params.get("cache_dir"))
+        source.check_prior(source.prior)
+        t_prior = time.perf_counter() - t_p
+        if params.get("session_out"):
+            ppath = Path(params["session_out"]).with_suffix(".prior.npz")
+            source.prior.save(ppath)
+            origin["prior"] = {"path": ppath.name}
     model = SegmentationModel(source, target_image, engine, inputs=origin)
 
     def measure() -> dict[str, float]:
@@ -150,6 +163,8 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
         "after_dice": after["dice"], "after_mhd": after["mhd"], "after_hd95": after["hd95"], "after_msd": after["msd"],
         "clicks": len(clicks), "init_iterations": n_init, "deform_iterations": n_def,
         "iterations": model.iteration, "auto_seconds": t_auto, "total_seconds": time.perf_counter() - t_start,
+        "prior_shapes": 1 + len(params.get("training", [])) if params.get("training") else 0,
+        "prior_seconds": t_prior,
         "curve_dice": [c["dice"] for c in curve], "curve_mhd": [c["mhd"] for c in curve],
     }
     for k, v in params.get("engine", {}).items():
@@ -158,6 +173,12 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
 
 
 # --- planning ----------------------------------------------------------------------------------------------
+def _training(members: list[dict[str, Any]], source: dict[str, Any], target: dict[str, Any]) -> list[str]:
+    """Surfaces for a run's shape prior: the group's members except the source (which joins by itself)
+    and the target (whose surface is the ground truth)."""
+    return [m["surface"] for m in members if m["id"] not in (source["id"], target["id"])]
+
+
 def _entries(cohort_dir: StrPath) -> list[dict[str, Any]]:
     from workbench.imaging.phantom import load_cohort
 
@@ -167,9 +188,12 @@ def _entries(cohort_dir: StrPath) -> list[dict[str, Any]]:
 
 def plan(cohort_dir: StrPath, quick: bool = False, cache_dir: str | None = None,
          sweep: bool = True, budget: int = 10, sweep_pairs: int = 8, curve: bool = True,
-         subjects: int | None = None) -> list[dict[str, Any]]:
+         subjects: int | None = None, prior: bool = True) -> list[dict[str, Any]]:
     """The protocol's runs: main (every within-group ordered pair, with oracle) and the sweep (a subset
-    of pairs, automatic registration only, one parameter varied at a time)."""
+    of pairs, automatic registration only, one parameter varied at a time).
+
+    prior: each run gets a statistical shape prior from the expert surfaces of its group's other
+    members (never the target's: leave-target-out), see :mod:`~workbench.segmentation.shape_prior`."""
     entries = _entries(cohort_dir)
     groups: dict[str, list[dict[str, Any]]] = {}
     for e in entries:
@@ -195,7 +219,8 @@ def plan(cohort_dir: StrPath, quick: bool = False, cache_dir: str | None = None,
             if i < len(by_group[g]):
                 _, s, t = by_group[g][i]
                 tasks.append({"tag": "main", "group": g, "source": s, "target": t, "budget": budget,
-                              "cache_dir": cache_dir, "curve": curve})
+                              "cache_dir": cache_dir, "curve": curve,
+                              "training": _training(groups[g], s, t) if prior else []})
     if sweep:
         k = 4 if quick else sweep_pairs
         sub = pairs[:: max(1, len(pairs) // k)][:k]
@@ -203,7 +228,8 @@ def plan(cohort_dir: StrPath, quick: bool = False, cache_dir: str | None = None,
             for value in values:
                 for g, s, t in sub:
                     tasks.append({"tag": f"sweep:{name}", "group": g, "source": s, "target": t, "budget": 0,
-                                  "engine": {name: value}, "cache_dir": cache_dir})
+                                  "engine": {name: value}, "cache_dir": cache_dir,
+                                  "training": _training(groups[g], s, t) if prior else []})
     return tasks
 
 
@@ -222,8 +248,11 @@ def _progress(done: int, total: int, start: float, stream: Any = sys.stderr) -> 
 
 def task_key(task: dict[str, Any]) -> str:
     """Identity of a task (tag, pair, engine overrides) for resuming an interrupted protocol."""
-    return json.dumps([task.get("tag"), task["source"].get("id"), task["target"].get("id"),
-                       task.get("engine", {}), task.get("budget")], sort_keys=True)
+    key: list[Any] = [task.get("tag"), task["source"].get("id"), task["target"].get("id"),
+                      task.get("engine", {}), task.get("budget")]
+    if task.get("training"):
+        key.append({"prior": sorted(task["training"])})
+    return json.dumps(key, sort_keys=True)
 
 
 def execute(tasks: list[dict[str, Any]], workers: int | None = None,
@@ -290,6 +319,19 @@ def prepare_cache(tasks: list[dict[str, Any]], workers: int | None, n_vertices: 
         return
     with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as ex:
         list(ex.map(remeshed_source, surfaces, [n_vertices] * len(surfaces), [cache] * len(surfaces)))
+        pairs = sorted({(t["source"]["surface"], p) for t in tasks for p in t.get("training", [])})
+        if pairs:
+            list(ex.map(_correspondence, [a for a, _ in pairs], [b for _, b in pairs], [n_vertices] * len(pairs),
+                        [cache] * len(pairs)))
+
+
+def _correspondence(source_surface: str, training_surface: str, n_vertices: int, cache_dir: str) -> None:
+    """Caches the remeshed source's correspondence with one training surface (for the runs' priors)."""
+    from workbench.segmentation.remesh import check_closed_surface
+    from workbench.segmentation.shape_prior import cached_correspondence
+
+    v, f = check_closed_surface(*remeshed_source(source_surface, n_vertices, cache_dir), "source surface")
+    cached_correspondence(v, f, *_load_surface(training_surface), cache_dir=cache_dir)
 
 
 # --- tables and plots -------------------------------------------------------------------------------------------
@@ -452,7 +494,7 @@ def replot(results_json: StrPath, figures_dir: StrPath) -> list[Path]:
 def run_protocol(cohort_dir: StrPath, out_dir: StrPath, workers: int | None = None, quick: bool = False,
                  sweep: bool = True, budget: int = 10, figures_dir: StrPath | None = None,
                  sweep_pairs: int = 8, curve: bool = True, subjects: int | None = None,
-                 progress: Callable[[int, int, float], None] | None = _progress) -> dict[str, Any]:
+                 progress: Callable[[int, int, float], None] | None = _progress, prior: bool = True) -> dict[str, Any]:
     """Plans, runs and reports the protocol; writes runs.csv, summary.csv, sweep.csv, results.json and PNGs."""
     cohort = Path(cohort_dir)
     if not (cohort / "cohort.json").is_file():
@@ -461,7 +503,7 @@ def run_protocol(cohort_dir: StrPath, out_dir: StrPath, workers: int | None = No
     out.mkdir(parents=True, exist_ok=True)
     cache = str(out / "cache")
     tasks = plan(cohort, quick=quick, cache_dir=cache, sweep=sweep, budget=budget, sweep_pairs=sweep_pairs,
-                 curve=curve, subjects=subjects)
+                 curve=curve, subjects=subjects, prior=prior)
     t0 = time.perf_counter()
     prepare_cache(tasks, workers)
     results = execute(tasks, workers, progress, journal=out / "runs.jsonl")

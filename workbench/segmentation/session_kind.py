@@ -12,6 +12,7 @@ from workbench.errors import FormatError, InputError
 from workbench.imaging.volume import Volume
 from workbench.segmentation.engine import SegmentationModel
 from workbench.segmentation.params import EngineParams
+from workbench.segmentation.shape_prior import ShapePrior
 from workbench.segmentation.source import SourceModel
 from workbench.sessions.checksums import array_sha256, surface_sha256, volume_sha256
 from workbench.sessions.format import SessionFile
@@ -97,7 +98,28 @@ def build_model(session: SessionFile, base_dir: Path, inputs: dict[str, Any], so
     want = session.setup.get("source_vertices_sha256")
     if want is not None and array_sha256(src.vertices, src.faces) != want:
         raise FormatError("the remeshed source surface differs from the recorded one; refusing to replay", source)
+    if "prior" in session.inputs or "prior" in inputs:
+        src.prior = _prior(session, base_dir, inputs, src, source)
+        origin["prior"] = ({k: val for k, val in session.inputs["prior"].model_dump().items()
+                            if k in ("path", "generator")} if "prior" in session.inputs else {})
     return SegmentationModel(src, target, params, inputs=origin)
+
+
+def _prior(session: SessionFile, base_dir: Path, inputs: dict[str, Any], src: SourceModel, source: str) -> ShapePrior:
+    """The session's statistical shape prior (a ShapePrior passed in, or the recorded .npz), checked."""
+    if "prior" in inputs:
+        value = inputs["prior"]
+        prior = value if isinstance(value, ShapePrior) else ShapePrior.load(value)
+    else:
+        prior = load_input("prior", session.inputs["prior"], base_dir, ShapePrior.load, source)
+    got = session.inputs.get("prior")
+    if got is not None and got.sha256 != prior.sha256():
+        raise FormatError("input 'prior' does not match the session (sha256 differs); refusing to replay", source)
+    try:
+        src.check_prior(prior)
+    except InputError as exc:
+        raise FormatError(f"the session's shape prior does not fit its source: {exc}", source) from exc
+    return prior
 
 
 def _oriented(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

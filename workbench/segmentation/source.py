@@ -10,6 +10,7 @@ import numpy as np
 
 from workbench.errors import InputError
 from workbench.imaging.volume import Volume
+from workbench.segmentation.shape_prior import ShapePrior
 from workbench.segmentation.remesh import check_closed_surface, remesh
 from workbench.sessions.checksums import surface_sha256, volume_sha256
 from workbench.types import FloatArray, IntArray, StrPath
@@ -29,6 +30,7 @@ class SourceModel:
     faces: IntArray
     n_vertices: int | None = None
     origin: dict[str, Any] = field(default_factory=dict)
+    prior: ShapePrior | None = None
 
     def __post_init__(self) -> None:
         v, f = check_closed_surface(self.vertices, self.faces, "source surface")
@@ -44,6 +46,18 @@ class SourceModel:
         self.vertices = v
         self.faces = f
         self.image_sha256 = volume_sha256(self.image)
+        if self.prior is not None:
+            self.check_prior(self.prior)
+
+    def check_prior(self, prior: ShapePrior) -> None:
+        """Raises :class:`InputError` unless ``prior`` was built on this (remeshed) source mesh."""
+        from workbench.sessions.checksums import array_sha256
+
+        if prior.n_vertices != self.vertices.shape[0]:
+            raise InputError(f"the shape prior has {prior.n_vertices} vertices, the source surface "
+                             f"{self.vertices.shape[0]}: build the prior on the remeshed source", "prior")
+        if prior.source_sha256 and prior.source_sha256 != array_sha256(self.vertices, self.faces):
+            raise InputError("the shape prior was built on another source mesh (checksum differs)", "prior")
 
     @classmethod
     def from_files(cls, image: StrPath, surface: StrPath, n_vertices: int | None = 2502) -> SourceModel:

@@ -1,0 +1,180 @@
+"""The statistical shape prior: Procrustes + PCA, bounded fits, correspondence, files, engine and sessions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from workbench.errors import FormatError, InputError
+from workbench.imaging.volume import Volume
+from workbench.segmentation import EngineParams, SegmentationModel, SourceModel
+from workbench.segmentation.geometry import SurfaceLocator, fibonacci_sphere
+from workbench.segmentation.shape_prior import ShapePrior, build_prior, correspond, similarity_fit
+from workbench.segmentation.synthetic import _rotation, blob_subject
+from workbench.sessions.checksums import array_sha256
+from workbench.sessions.replay import replay
+
+
+def _similar(x: np.ndarray, s: float, angles: tuple[float, float, float], t: tuple[float, float, float]) -> np.ndarray:
+    return s * x @ _rotation(angles).T + np.asarray(t)
+
+
+@pytest.fixture(scope="module")
+def family():
+    """Shapes from a known 2-mode model: mean = unit sphere x 10 mm, mode A stretches x, mode B bulges +z;
+    each training shape gets its own similarity transform (which the prior must factor out)."""
+    base = 10.0 * fibonacci_sphere(400)
+    mode_a = np.zeros_like(base)
+    mode_a[:, 0] = base[:, 0]
+    mode_b = np.zeros_like(base)
+    mode_b[:, 2] = np.clip(base[:, 2], 0.0, None)
+    rng = np.random.default_rng(3)
+    coef = rng.normal(size=(12, 2)) * np.array([0.3, 0.2])
+    coef -= coef.mean(axis=0)
+    shapes = []
+    for i, (a, b) in enumerate(coef):
+        x = base + a * mode_a + b * mode_b
+        shapes.append(_similar(x, 1.0 + 0.1 * np.sin(i), (0.1 * i, -0.05 * i, 0.02 * i), (i, -2.0 * i, 0.5)))
+    return base, mode_a, mode_b, np.array(shapes)
+
+
+def test_similarity_fit_recovers_a_known_transform():
+    x = np.random.default_rng(0).normal(size=(50, 3))
+    y = _similar(x, 1.7, (0.3, -0.2, 0.9), (4.0, 5.0, -6.0))
+    s, r, t = similarity_fit(x, y)
+    assert s == pytest.approx(1.7, rel=1e-10)
+    assert np.allclose(r, _rotation((0.3, -0.2, 0.9)), atol=1e-10)
+    assert np.allclose(s * x @ r.T + t, y, atol=1e-9)
+
+
+def test_prior_finds_the_generating_modes(family):
+    base, mode_a, mode_b, shapes = family
+    prior = ShapePrior.build(shapes)
+    # the variation spans the two modes and the size change they bring (shapes are aligned with a scale):
+    # three modes, the rest numerically zero
+    assert prior.sdev[3] < 1e-3 * prior.sdev[0]
+    span = prior.modes[:3]  # orthonormal rows (3n,)
+    for m in (mode_a, mode_b):
+        # each true mode lies in the learnt span, up to a translation (the centroid is aligned away)
+        v = m - m.mean(axis=0)
+        r = v.ravel() - span.T @ (span @ v.ravel())
+        assert np.linalg.norm(r) / np.linalg.norm(v) < 0.02
+    # a new member of the family is reproduced exactly (pose and shape)
+    x = base + 0.25 * mode_a - 0.15 * mode_b
+    x = _similar(x, 0.8, (0.4, 0.3, -0.2), (10.0, 0.0, 3.0))
+    assert np.abs(prior.fit(x) - x).max() < 1e-6
+
+
+def test_prior_bounds_the_coefficients(family):
+    base, mode_a, _, shapes = family
+    prior = ShapePrior.build(shapes, limit=1.0)
+    far = base + 5.0 * mode_a  # far outside the training range along mode A
+    b, sc, r, t = prior.fit_parameters(far)
+    assert np.all(np.abs(b) <= prior.sdev + 1e-9) and np.isclose(np.abs(b / prior.sdev).max(), 1.0)
+    fitted = prior.fit(far)
+    assert np.allclose(fitted, sc * prior.shape(b) @ r.T + t)
+    free = ShapePrior(prior.mean, prior.modes, prior.sdev, limit=100.0).fit(far)
+    # bounded, the fit cannot reach the extreme shape; unbounded it can (the shape is in the span)
+    assert np.abs(fitted - far).max() > 1.0 > 0.05 > np.abs(free - far).max()
+
+
+def test_weighted_fit_follows_the_weighted_points(family):
+    base, mode_a, mode_b, shapes = family
+    prior = ShapePrior.build(shapes)
+    truth = base + 0.2 * mode_a + 0.2 * mode_b
+    noisy = truth.copy()
+    top = base[:, 2] < 0
+    noisy[top] += 3.0  # half the points are wrong
+    w = np.where(top, 1e-6, 1.0)
+    # (3 alternations of pose and shape: close to, not exactly at, the optimum)
+    assert np.abs(prior.fit(noisy, w) - truth)[~top].max() < 0.02
+    assert np.abs(prior.fit(noisy) - truth)[~top].max() > 0.5  # unweighted, the wrong half drags it
+
+
+def test_correspond_puts_a_sphere_mesh_on_an_ellipsoid():
+    src = blob_subject((40, 40, 40), 1.0, (9.0, 9.0, 9.0), seed=0)
+    tv = src.vertices * np.array([1.3, 1.0, 0.8]) + np.array([1.0, 2.0, 0.0])
+    x = correspond(src.vertices, src.faces, tv, src.faces)
+    # analytic: every result point lies on the ellipsoid (x/a)^2 + ... = 1
+    q = (x - np.array([1.0, 2.0, 0.0])) / (np.array([1.3, 1.0, 0.8]) * np.linalg.norm(src.vertices, axis=1).mean())
+    assert np.abs(np.linalg.norm(q, axis=1) - 1.0).max() < 0.04
+    _, d, _ = SurfaceLocator(x, src.faces).closest(tv)
+    assert d.mean() < 0.15  # and the target is covered
+
+
+def test_prior_files_round_trip_and_bad_files(tmp_path, family):
+    prior = ShapePrior.build(family[3], source_sha256="ab" * 32)
+    p = prior.save(tmp_path / "p.npz")
+    back = ShapePrior.load(p)
+    assert back.sha256() == prior.sha256() and back.source_sha256 == prior.source_sha256
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(InputError, match="cannot read the shape prior"):
+        ShapePrior.load(tmp_path / "bad.npz")
+    np.savez(tmp_path / "other.npz", mean=np.zeros((3, 3)))
+    with pytest.raises(InputError, match="not a shape prior"):
+        ShapePrior.load(tmp_path / "other.npz")
+    with pytest.raises(InputError, match=">= 2 shapes"):
+        ShapePrior.build(family[3][:1])
+
+
+@pytest.fixture(scope="module")
+def blob_case():
+    src = blob_subject((40, 40, 36), 1.0, (10.0, 8.0, 7.0), seed=0)
+    tgt = blob_subject((40, 40, 36), 1.0, (11.5, 7.5, 6.5), (1.0, 0.5, 0.0), seed=1)
+    others = [blob_subject((40, 40, 36), 1.0, ax, seed=2 + i)
+              for i, ax in enumerate([(11.0, 8.0, 7.0), (12.0, 8.0, 7.0), (13.0, 8.0, 7.0)])]
+    return src, tgt, others
+
+
+def test_engine_prior_blend_and_checks(blob_case, tmp_path):
+    src, tgt, others = blob_case
+    source = SourceModel(src.image, src.vertices, src.faces)
+    prior = build_prior(source.vertices, source.faces, [(o.vertices, o.faces) for o in others])
+    assert prior.source_sha256 == array_sha256(source.vertices, source.faces)
+    base = SegmentationModel(source, tgt.image, EngineParams(clusters=20, radius_mm=5.0))
+    h0 = base.state_sha256()
+    # a prior that belongs to another mesh is refused, the source keeps none
+    wrong = ShapePrior(prior.mean[:-1], np.zeros((0, prior.mean[:-1].size)), np.zeros(0))
+    with pytest.raises(InputError, match="vertices"):
+        source.check_prior(wrong)
+    moved = ShapePrior(prior.mean, prior.modes, prior.sdev, prior.limit, "0" * 64)
+    with pytest.raises(InputError, match="another source mesh"):
+        source.check_prior(moved)
+    # prior_blend 0 hashes as before the field existed
+    assert SegmentationModel(SourceModel(src.image, src.vertices, src.faces, prior=prior), tgt.image,
+                             EngineParams(clusters=20, radius_mm=5.0)).state_sha256() == h0
+    with pytest.raises(InputError, match="prior_blend"):
+        EngineParams(prior_blend=1.0)
+    with pytest.raises(InputError, match="prior_blend"):
+        EngineParams(prior_blend=0.6, global_blend=0.5)
+    # with the prior, a click acts on the whole shape: the training shapes differ in length along x, so
+    # pulling the +x pole out also moves the -x pole out
+    blank = Volume(np.full(tgt.image.shape, 0.5, np.float32), tgt.image.affine, {})
+    ends = {}
+    for name, pr_ in (("plain", None), ("prior", prior)):
+        m = SegmentationModel(SourceModel(src.image, src.vertices, src.faces, prior=pr_), blank,
+                              EngineParams(clusters=20, radius_mm=5.0, prior_blend=0.5))
+        m.set_mode("deform")
+        tip = int(np.argmax(m.vertices[:, 0]))
+        back = int(np.argmin(m.vertices[:, 0]))
+        x0 = m.vertices[back, 0]
+        m.add_spring(m.vertices[tip] + np.array([2.0, 0.0, 0.0]))
+        m.run(40)
+        ends[name] = m.vertices[back, 0] - x0
+        if name == "prior":
+            m_prior = m
+    # (without the prior the whole blob drifts a little toward the click)
+    assert ends["prior"] < 0.0 < ends["plain"] and ends["plain"] - ends["prior"] > 0.25
+    m = m_prior
+    # the session records the prior; replay needs it and checks it
+    prior.save(tmp_path / "session.prior.npz")
+    m._inputs_desc["prior"] = {"path": "session.prior.npz"}
+    path = tmp_path / "session.json"
+    m.save_session(path)
+    got = replay(path, inputs={"source_image": src.image, "source_surface": (src.vertices, src.faces),
+                               "target": blank})
+    assert np.array_equal(got.vertices, m.vertices)
+    other = ShapePrior.build(np.array([source.vertices, prior.mean * 1.01]), source_sha256=prior.source_sha256)
+    with pytest.raises(FormatError, match="prior"):
+        replay(path, inputs={"source_image": src.image, "source_surface": (src.vertices, src.faces),
+                             "target": blank, "prior": other})
