@@ -306,3 +306,59 @@ def test_autosave_log_replays_to_the_last_command(app):
     assert replayed.iteration == live[1]
     assert np.array_equal(replayed.vertices, live[0])
     assert [s.id for s in replayed.springs] == [s.id for s in app.state.frame.springs]
+
+
+@pytest.fixture(scope="module")
+def blob_cohort(tmp_path_factory):
+    """A three-subject cohort of blobs (one group) as files with a cohort.json."""
+    import json
+
+    from workbench.imaging.io import write_surface, write_volume
+    from workbench.segmentation.synthetic import blob_subject
+
+    d = tmp_path_factory.mktemp("cohort")
+    subjects = []
+    for i, axes in enumerate([(12.0, 9.0, 8.0), (13.0, 9.0, 7.5), (11.0, 9.5, 8.0)]):
+        sid = f"F0{i + 1}"
+        (d / sid).mkdir()
+        s = blob_subject((48, 48, 40), 1.0, axes, seed=i)
+        write_volume(s.image, d / sid / "image.nii.gz")
+        write_volume(s.labels, d / sid / "labels.nii.gz")
+        write_surface(s.vertices, s.faces, d / sid / "tongue.ply")
+        (d / sid / "subject.json").write_text("{}")
+        subjects.append({"id": sid, "group": "female", "image": f"{sid}/image.nii.gz",
+                         "labels": f"{sid}/labels.nii.gz", "surface": f"{sid}/tongue.ply",
+                         "description": f"{sid}/subject.json"})
+    (d / "cohort.json").write_text(json.dumps({"format": "workbench.cohort", "version": 1, "seed": 0,
+                                               "subjects": subjects}))
+    return d
+
+
+def test_load_example_with_a_shape_prior_from_the_other_subjects(blob_cohort, tmp_path):
+    from workbench.app.state import WorkbenchState
+    from workbench.app.view import PRIOR_BLEND_DEFAULT, WorkbenchApp
+    from workbench.sessions.replay import replay
+
+    app = WorkbenchApp(WorkbenchState(), port=0, cohort_dir=blob_cohort, work_dir=tmp_path)
+    try:
+        assert app.example_prior.value is True  # on by default when a cohort is offered
+        app.load_example("F03", "F01", prior=True)
+        model = app.state.model
+        prior = model.source.prior
+        # source + the one subject that is neither source nor target: 2 shapes, 1 mode
+        assert prior is not None and prior.modes.shape[0] == 1
+        assert model.params.prior_blend == PRIOR_BLEND_DEFAULT
+        assert "prior_blend" in app.param_inputs
+        saved = list((tmp_path / "priors").glob("prior-*.npz"))
+        assert len(saved) == 1
+        model.apply("set_mode", mode="deform")
+        model.apply("run", iterations=5)
+        path = tmp_path / "s.json"
+        model.save_session(path)
+        back = replay(path)  # the prior is read back from the work folder; bit for bit
+        assert back.source.prior.sha256() == prior.sha256()
+        # without the prior: thesis defaults, no prior
+        app.load_example("F03", "F01", prior=False)
+        assert app.state.model.source.prior is None and app.state.model.params.prior_blend == 0.0
+    finally:
+        app.stop()

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import Any
 
+import numpy as np
+
 from workbench.app.state import GroundTruth
 from workbench.errors import FormatError, InputError
 from workbench.imaging.volume import Volume
@@ -220,3 +222,26 @@ def _stem(name: str) -> str:
             break
     safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in base)
     return safe or "upload"
+
+
+def attach_cohort_prior(source: Any, examples: list[Example], exclude: set[str], cache_dir: StrPath) -> int:
+    """Gives ``source`` (a ``SourceModel``) a statistical shape prior built from the surfaces of the cohort
+    ``examples`` whose ids are not in ``exclude`` (the target's and the source's own). The prior is saved
+    under ``cache_dir`` (correspondences are kept there too) and recorded in the source's origin, so
+    sessions replay with it. Returns the number of shapes (0 = too few subjects, no prior)."""
+    from workbench.imaging.io import read_surface
+    from workbench.segmentation.shape_prior import build_prior
+
+    train = [e for e in examples if e.id not in exclude and e.surface is not None and e.surface.exists()]
+    if not train:
+        return 0
+    surfaces = []
+    for e in train:
+        v, f = read_surface(e.surface)  # type: ignore[arg-type]
+        surfaces.append((np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)))
+    prior = build_prior(source.vertices, source.faces, surfaces, cache_dir=Path(cache_dir) / "correspondences")
+    source.check_prior(prior)
+    path = prior.save(Path(cache_dir) / f"prior-{prior.sha256()[:16]}.npz")
+    source.prior = prior
+    source.origin = {**(source.origin or {}), "prior": {"path": str(path.resolve())}}
+    return len(train) + 1

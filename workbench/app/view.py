@@ -35,7 +35,10 @@ SPRING_COLOR = (60, 220, 255)
 SELECTED_COLOR = (255, 60, 200)
 DRAG_COLOR = (120, 255, 120)
 #: Parameters shown in the GUI, when the engine's EngineParams has them.
-PARAM_FIELDS = ("clusters", "radius_mm", "search_range", "alpha_i", "alpha_e", "spring_stiffness", "spring_brush_mm")
+PARAM_FIELDS = ("clusters", "radius_mm", "search_range", "alpha_i", "alpha_e", "spring_stiffness", "spring_brush_mm",
+                "prior_blend")
+#: prior_blend set when a model is built with a cohort shape prior (see ``load_example``)
+PRIOR_BLEND_DEFAULT = 0.5
 LAYOUTS = ("3D", "axial", "coronal", "sagittal")
 
 
@@ -200,10 +203,16 @@ class WorkbenchApp:
         gui.add_markdown("**Example from the cohort**")
         self.example_target = gui.add_dropdown("Target subject", ids, initial_value=ids[-1])
         self.example_source = gui.add_dropdown("Source model", ids, initial_value=ids[0])
+        self.example_prior = gui.add_checkbox(
+            "Shape prior from the other subjects", initial_value=bool(self.examples),
+            hint="statistics of the other cohort subjects' expert surfaces (never the target's) fill in where "
+                 "the image shows no boundary; built once per source (about 2 s per subject), then cached",
+        )
         self.load_example_button = gui.add_button("Load example", disabled=not self.examples)
         self.load_example_button.on_click(
             lambda ev: self._guarded(
-                lambda: self.load_example(self.example_target.value, self.example_source.value),
+                lambda: self.load_example(self.example_target.value, self.example_source.value,
+                                          prior=bool(self.example_prior.value)),
                 ev.client,
                 busy="loading the example and building the model",
             )
@@ -428,17 +437,30 @@ class WorkbenchApp:
                 return e
         raise WorkbenchError(f"no cohort subject {ident!r}")
 
-    def load_example(self, target_id: str, source_id: str, build: bool = True) -> None:
-        """Load a cohort subject as the target (with its ground truth) and another as the source."""
+    def load_example(self, target_id: str, source_id: str, build: bool = True, prior: bool = False) -> None:
+        """Load a cohort subject as the target (with its ground truth) and another as the source.
+
+        prior: give the source a statistical shape prior from the other subjects of its group (never the
+        target) and build the model with ``prior_blend`` = PRIOR_BLEND_DEFAULT.
+        """
         if target_id == source_id:
             raise WorkbenchError("choose a source model from another subject than the target")
         t, s = self._example(target_id), self._example(source_id)
         volume, truth = loading.load_example_target(t)
         source = loading.source_from_example(s)
+        shapes = 0
+        if prior:
+            group = [e for e in self.examples if e.group == s.group]
+            shapes = loading.attach_cohort_prior(source, group, {t.id, s.id}, self.work_dir / "priors")
         self.state.set_target(volume, name=t.id, truth=truth, origin={"path": str(t.image)})
         self.state.set_source(source, name=s.id)
         if build:
-            self.state.build_model()
+            from workbench.segmentation import EngineParams
+
+            self.state.build_model(EngineParams(prior_blend=PRIOR_BLEND_DEFAULT) if shapes else None)
+        if prior:
+            self.notify(None, "Shape prior", f"{shapes} shapes of the {s.group} group (target left out)"
+                        if shapes else "no other subjects in this group: no prior")
 
     def load_target_path(self, path: str) -> None:
         """Load the target image from a file or DICOM folder (sessions refer to that path)."""

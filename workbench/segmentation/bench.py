@@ -3,7 +3,8 @@
 Default case (issue 3): 2502 vertices, 300 clusters, L = 50, +-5 search on a 256 x 256 x 200 volume
 (synthetic blob pair at 0.94 mm). ``--cohort DIR`` measures a cohort pair instead; ``--protocol`` uses the
 protocol's engine settings (``PROTOCOL_ENGINE``: the region measure, L = 20) and its automatic sequence
-(prealignment, at most 60 initialisation and 150 deformation iterations). Prints medians.
+(prealignment, at most 60 initialisation and 150 deformation iterations) with a shape prior from the
+group's other members (built once, timed apart). Prints medians.
 """
 
 from __future__ import annotations
@@ -28,7 +29,17 @@ def _case(args: argparse.Namespace) -> tuple[Any, Any, Any]:
         s, t = entries[0], entries[1]
         v, f = read_surface(s.surface)
         src = SourceModel(read_volume(s.image), np.asarray(v), np.asarray(f), n_vertices=2502)
-        return src, read_volume(t.image), f"cohort {s.id} -> {t.id}"
+        name = f"cohort {s.id} -> {t.id}"
+        if args.protocol:
+            # as in the protocol: a shape prior from the group's other members (not the target)
+            from workbench.segmentation.shape_prior import build_prior
+
+            t0 = time.perf_counter()
+            train = [read_surface(e.surface) for e in entries if e.group == s.group and e.id not in (s.id, t.id)]
+            src.prior = build_prior(src.vertices, src.faces, [(np.asarray(a), np.asarray(b)) for a, b in train])
+            name += (f"; shape prior of {len(train) + 1} shapes ({src.prior.modes.shape[0]} modes) built in "
+                     f"{time.perf_counter() - t0:.1f} s")
+        return src, read_volume(t.image), name
     from workbench.segmentation.synthetic import blob_pair
 
     a, b = blob_pair(0, size="bench")

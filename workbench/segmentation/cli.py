@@ -131,7 +131,8 @@ def cmd_shape_prior(args: argparse.Namespace) -> int:
         tv, tf = read_surface(path)
         training.append(check_closed_surface(tv, tf, str(path)))
     t0 = time.perf_counter()
-    prior = build_prior(v, f, training, max_modes=args.max_modes, limit=args.limit, progress=True)
+    prior = build_prior(v, f, training, max_modes=args.max_modes, limit=args.limit,
+                        progress=lambda i, n: print(f"  correspondence {i}/{n}", flush=True))
     out = prior.save(args.out)
     print(f"shape prior of {1 + len(training)} shapes on {v.shape[0]} vertices: {prior.modes.shape[0]} modes, "
           f"RMS vertex displacement of 1 SD per mode {', '.join(f'{s:.2f}' for s in prior.sdev / v.shape[0] ** 0.5)} "

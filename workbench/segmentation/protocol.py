@@ -31,8 +31,8 @@ log = logging.getLogger(__name__)
 #: tuned on the synthetic cohort; see the README)
 PROTOCOL_ENGINE: dict[str, Any] = {
     "init_transform": "similarity", "clusters": 150, "similarity": "region", "profile_length": 20,
-    "alpha_e": 0.5, "global_blend": 0.1, "min_gain": 0.05,
-    "spring_stiffness": 1.0, "spring_weight": 100.0, "spring_brush_mm": 20.0,
+    "alpha_e": 0.5, "global_blend": 0.0, "min_gain": 0.05,
+    "spring_stiffness": 1.0, "spring_weight": 100.0, "spring_brush_mm": 20.0, "prior_blend": 0.5,
 }
 #: how the protocol's runs are prealigned before the initialisation mode (see ``prealign`` in the engine)
 PROTOCOL_PREALIGN = "similarity"
@@ -42,6 +42,7 @@ SWEEPS: dict[str, list[Any]] = {
     "radius_mm": [2.0, 4.0, 6.0, 10.0, 15.0],
     "search_range": [2, 3, 5, 8, 12],
     "alpha_e": [0.25, 0.5, 1.0, 1.5, 2.0],
+    "prior_blend": [0.0, 0.25, 0.5, 0.75],
 }
 QUICK_SWEEPS: dict[str, list[Any]] = {
     "clusters": [1, 300],

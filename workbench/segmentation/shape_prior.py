@@ -17,6 +17,7 @@ All coordinates are mm; shapes are (n, 3) arrays over the source mesh's vertices
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -247,10 +248,11 @@ def cached_correspondence(vertices: FloatArray, faces: IntArray, target_vertices
 
 def build_prior(vertices: FloatArray, faces: IntArray, surfaces: list[tuple[FloatArray, IntArray]],
                 include_source: bool = True, max_modes: int | None = None, limit: float = 2.5,
-                cache_dir: StrPath | None = None, progress: bool = False) -> ShapePrior:
+                cache_dir: StrPath | None = None, progress: Callable[[int, int], None] | None = None) -> ShapePrior:
     """A prior on the source mesh (vertices (n, 3), faces) from training ``surfaces`` [(v, f), ...] (mm):
     each is put in correspondence by :func:`correspond`; the source's own shape joins them if
-    ``include_source``. ``cache_dir`` keeps the correspondences (see :func:`cached_correspondence`)."""
+    ``include_source``. ``cache_dir`` keeps the correspondences (see :func:`cached_correspondence`);
+    ``progress(done, total)`` is called after each."""
     from workbench.sessions.checksums import array_sha256
 
     v = np.asarray(vertices, dtype=np.float64)
@@ -258,8 +260,8 @@ def build_prior(vertices: FloatArray, faces: IntArray, surfaces: list[tuple[Floa
     shapes = [v] if include_source else []
     for i, (tv, tf) in enumerate(surfaces):
         shapes.append(cached_correspondence(v, f, tv, tf, cache_dir))
-        if progress:
-            print(f"  correspondence {i + 1}/{len(surfaces)}", flush=True)
+        if progress is not None:
+            progress(i + 1, len(surfaces))
     if len(shapes) < 2:
         raise InputError("a shape prior needs at least two shapes (the source and one training surface)", "prior")
     return ShapePrior.build(np.array(shapes), max_modes=max_modes, limit=limit, source_sha256=array_sha256(v, f))

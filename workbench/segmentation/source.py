@@ -10,8 +10,8 @@ import numpy as np
 
 from workbench.errors import InputError
 from workbench.imaging.volume import Volume
-from workbench.segmentation.shape_prior import ShapePrior
 from workbench.segmentation.remesh import check_closed_surface, remesh
+from workbench.segmentation.shape_prior import ShapePrior
 from workbench.sessions.checksums import surface_sha256, volume_sha256
 from workbench.types import FloatArray, IntArray, StrPath
 
