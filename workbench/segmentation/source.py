@@ -22,6 +22,8 @@ class SourceModel:
 
     image: the source Volume; vertices (n, 3) float64 mm; faces (m, 3) int64 (watertight, outward).
     ``origin`` records where the inputs came from (paths or generators) for session files.
+    ``prior``: an optional statistical shape prior built on this (remeshed) mesh
+    (:mod:`~workbench.segmentation.shape_prior`); the engine uses it with ``prior_blend`` > 0.
     Raises :class:`InputError` for a non-watertight surface or one lying outside its image.
     """
 
