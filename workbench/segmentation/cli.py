@@ -121,11 +121,11 @@ def cmd_shape_prior(args: argparse.Namespace) -> int:
     from workbench.segmentation.remesh import check_closed_surface, remesh
     from workbench.segmentation.shape_prior import build_prior
 
+    # the source mesh exactly as SourceModel makes it (checked, then remeshed), so the checksums agree
     v, f = read_surface(args.source_surface)
     v, f = check_closed_surface(v, f, "source surface")
     if args.n_vertices and args.n_vertices != v.shape[0]:
         v, f = remesh(v, f, args.n_vertices, source="source surface")
-    v, f = check_closed_surface(v, f, "source surface")
     training = []
     for path in args.surfaces:
         tv, tf = read_surface(path)

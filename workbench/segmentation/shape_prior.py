@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from workbench.errors import InputError
-from workbench.segmentation.clusters import build_clusters, fit_goals, single_cluster
+from workbench.segmentation.clusters import build_clusters, fit_goals, proper_rotations, single_cluster
 from workbench.segmentation.geometry import SurfaceLocator
 from workbench.types import FloatArray, IntArray, StrPath
 
@@ -44,9 +44,7 @@ def similarity_fit(moving: FloatArray, fixed: FloatArray, weights: FloatArray | 
     mb = (w @ moving) / sw
     fb = (w @ fixed) / sw
     a = (fixed - fb).T @ ((moving - mb) * w[:, None])  # (3, 3) = sum w f m^T
-    u, _, vt = np.linalg.svd(a)
-    d = np.sign(np.linalg.det(u @ vt)) or 1.0
-    r = u @ np.diag([1.0, 1.0, d]) @ vt
+    r = proper_rotations(a[None])[0]
     var = float(np.einsum("i,ij,ij->", w, moving - mb, moving - mb))
     s = float(np.einsum("ij,ij->", r, a)) / max(var, 1e-300)
     return s, r, fb - s * (r @ mb)
