@@ -40,10 +40,37 @@ def test_first_click_lands_on_the_truth_above_the_dent():
     assert np.linalg.norm(p / 10.0 - v[k]) < 0.25  # above the dent
     axis = {"sagittal": 0, "coronal": 1, "axial": 2}[c.axis]
     assert float(p[axis]).is_integer()  # on a slice through voxel centres
-    assert c.error_mm > 2.5
+    assert dent[c.vertex] > 0.4 and c.error_mm > 2.0  # its spring grabs a vertex of the dent
     # the next click avoids the same spot; the budget is respected; a good surface needs no click
     c2 = oracle.next_click(current)
     assert c2 is None or np.linalg.norm(np.asarray(c2.point) - p) >= oracle.exclusion_mm - 1.0
     oracle.next_click(current)
     assert oracle.next_click(current) is None
     assert Oracle(truth, f, image).next_click(truth) is None
+
+
+def test_click_grabs_a_vertex_it_can_pull_not_an_unreachable_spike():
+    """A thin spike is the worst error, but every true-boundary pixel near it is nearest to the spike's
+    (nearly right) base, so clicking there would pull nothing wrong. A dent 36 degrees away on the same
+    coronal slice can be pulled: the expert clicks above the dent."""
+    image = _grid()
+    v, f = sphere_mesh(2500)
+    truth = v * 10.0
+    spike = np.exp(-np.sum((v - np.array([0.0, 0.0, 1.0])) ** 2, axis=1) / 0.004)
+    b = np.array([np.sin(np.pi / 5), 0.0, np.cos(np.pi / 5)])
+    dent = np.exp(-np.sum((v - b) ** 2, axis=1) / 0.1)
+    current = truth * (1.0 + 0.6 * spike - 0.3 * dent)[:, None]  # spike up to 6 mm out, dent 3 mm in
+    oracle = Oracle(truth, f, image, budget=1)
+    d, q = oracle.errors(current)
+    worst = int(np.argmax(oracle._smooth(current, d)))
+    assert spike[worst] > 0.5
+    # the truth pixel nearest the spike's tip grabs a vertex less than 0.7 mm wrong
+    naive = int(np.argmin(np.linalg.norm(current - q[worst], axis=1)))
+    assert d[naive] < 0.7
+    c = oracle.next_click(current)
+    assert c is not None and c.axis == "coronal"
+    assert int(np.argmin(np.linalg.norm(current - np.asarray(c.point), axis=1))) == c.vertex
+    assert dent[c.vertex] > 0.5 and c.error_mm > 1.5
+    pull, want = np.asarray(c.point) - current[c.vertex], q[c.vertex] - current[c.vertex]
+    assert pull @ want > 0.7 * np.linalg.norm(pull) * np.linalg.norm(want)
+    assert abs(np.linalg.norm(c.point) - 10.0) < 0.9

@@ -1,10 +1,12 @@
-"""A simulated expert: clicks the true boundary where the current surface is most wrong.
+"""A simulated expert: clicks the true boundary where a click will pull the surface most toward the truth.
 
 Given the ground-truth surface, the oracle finds the region of the current surface farthest from the
-truth (vertex distances smoothed over a small neighbourhood, skipping places it already clicked),
-chooses the orthogonal slice (axial, coronal or sagittal, through the voxel centre nearest that
-region) that best shows the error, intersects the ground truth with that slice and clicks the contour
-pixel nearest to the wrong vertex, as an expert looking at that slice would.
+truth (vertex distances smoothed over a small neighbourhood, skipping places it already clicked), looks
+at the three orthogonal slices (sagittal, coronal, axial, through the voxel centre nearest that region),
+and clicks the pixel of the true contour on one of them whose spring does the most good: a spring pulls
+the surface vertex nearest to its point, so the expert picks the boundary pixel that grabs a wrong part
+of the surface and pulls it the way it should go (at a thin overshooting tip, the true tip's pixel would
+grab the tip's flank and flatten it instead).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from workbench.errors import InputError
 from workbench.imaging.volume import Volume
@@ -22,6 +25,9 @@ from workbench.segmentation.geometry import SurfaceLocator
 from workbench.types import FloatArray, IntArray
 
 log = logging.getLogger(__name__)
+
+#: changes whenever the oracle clicks differently (the protocol's journal keys carry it)
+ORACLE_VERSION = 2
 
 AXES = ("sagittal", "coronal", "axial")  # slice normal along voxel axis 0, 1, 2 (x, y, z for RAS grids)
 
@@ -83,6 +89,8 @@ class Oracle:
     budget: maximum number of clicks; stop_mm: no click when the worst error is below this.
     exclusion_mm: a new click is not placed within this distance of an earlier one.
     smooth_mm: radius over which vertex errors are averaged to find the worst region.
+    reach_mm: how far from the worst region's vertex the expert looks for a boundary pixel to click.
+    regions: how many of the worst vertices (by smoothed error) the expert looks around.
     """
 
     truth_vertices: FloatArray
@@ -92,6 +100,8 @@ class Oracle:
     stop_mm: float = 1.0
     exclusion_mm: float = 6.0
     smooth_mm: float = 3.0
+    reach_mm: float = 25.0
+    regions: int = 200
     clicks: list[Click] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -99,11 +109,10 @@ class Oracle:
             raise InputError("click budget must be >= 0", "budget")
         self._locator = SurfaceLocator(self.truth_vertices, self.truth_faces)
         self._smoother: sp.csr_matrix | None = None
+        self._contours: dict[tuple[int, int], FloatArray] = {}
 
     def _smooth(self, vertices: FloatArray, err: FloatArray) -> FloatArray:
         if self._smoother is None or self._smoother.shape[0] != vertices.shape[0]:
-            from scipy.spatial import cKDTree
-
             pairs = cKDTree(vertices).query_pairs(self.smooth_mm, output_type="ndarray")
             n = vertices.shape[0]
             rows = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(n)])
@@ -119,11 +128,15 @@ class Oracle:
         return d, q
 
     def next_click(self, vertices: FloatArray) -> Click | None:
-        """The next click for the current surface, or None when the budget is spent or the surface is good.
+        """The next click for the current surface (n, 3) mm, or None when the budget is spent or the
+        surface is good.
 
-        Candidates are tried from the worst region down; a click is accepted when the surface vertex
-        nearest to it (the one its spring will pull) is itself at least half as wrong, so the spring acts
-        where the error is.
+        The expert looks at the worst regions (smoothed vertex error, away from earlier clicks) and at
+        the three orthogonal slices through each. Every pixel of the true contour on those slices within
+        ``reach_mm`` and not within ``exclusion_mm`` of an earlier click is a candidate; since a spring pulls the surface vertex u nearest to its point,
+        a candidate is worth d_u max(0, cos(point - x_u, truth_u - x_u)): the error of the vertex it grabs,
+        counted as far as the pull goes the way that vertex should move. The best candidate around the
+        ``regions`` worst vertices wins.
         """
         if len(self.clicks) >= self.budget:
             return None
@@ -132,53 +145,64 @@ class Oracle:
         for c in self.clicks:
             score[np.linalg.norm(vertices - np.asarray(c.point), axis=1) < self.exclusion_mm] = -1.0
         order = np.argsort(-score, kind="stable")
-        if score[order[0]] < self.stop_mm:
+        worst = float(score[order[0]])
+        if worst < self.stop_mm:
             return None
-        first: Click | None = None
-        for v in order[:25]:
+        tree = cKDTree(vertices)
+        clicked = np.array([c.point for c in self.clicks]).reshape(-1, 3)
+        best: tuple[float, Click] | None = None
+        for v in order[:self.regions]:
             v = int(v)
             if score[v] < self.stop_mm:
                 break
-            found = self._slice_click(vertices[v], q[v] - vertices[v])
-            if found is None:
-                continue
-            point, axis_name = found
-            c = Click(tuple(float(t) for t in point), axis_name, v, float(d[v]))  # type: ignore[arg-type]
-            if first is None:
-                first = c
-            u = int(np.argmin(np.linalg.norm(vertices - point, axis=1)))
-            if d[u] >= 0.5 * d[v]:
-                self.clicks.append(c)
-                return c
-        if first is not None:
-            self.clicks.append(first)
-        return first
+            for point, axis_name in self._slice_candidates(vertices[v]):
+                if len(clicked):  # not again where it clicked before
+                    far = np.min(np.linalg.norm(point[:, None] - clicked[None], axis=2), axis=1) >= self.exclusion_mm
+                    point = point[far]
+                    if not len(point):
+                        continue
+                _, u = tree.query(point)
+                pull = point - vertices[u]
+                want = q[u] - vertices[u]
+                norms = np.linalg.norm(pull, axis=1) * np.linalg.norm(want, axis=1)
+                cos = np.einsum("ij,ij->i", pull, want) / np.where(norms > 0, norms, 1.0)
+                gain = d[u] * np.clip(cos, 0.0, None)
+                k = int(np.argmax(gain))
+                if best is None or gain[k] > best[0]:
+                    pt = tuple(float(t) for t in point[k])
+                    best = (float(gain[k]), Click(pt, axis_name, int(u[k]), float(d[u[k]])))  # type: ignore[arg-type]
+        if best is None or best[0] <= 0.0:
+            return None
+        self.clicks.append(best[1])
+        return best[1]
 
-    def _slice_click(self, x: FloatArray, err: FloatArray) -> tuple[FloatArray, str] | None:
-        """The pixel on the ground-truth contour nearest to ``x`` on the orthogonal slice through ``x``
-        that shows most of the error vector ``err`` in its plane."""
+    def _slice_candidates(self, x: FloatArray) -> list[tuple[FloatArray, str]]:
+        """Per orthogonal slice through the voxel centre nearest ``x`` (3,) mm: the pixels (k, 3) mm of the
+        true contour on that slice within ``reach_mm`` of ``x`` and the slice's name."""
         ijk = self.image.world_to_voxel(x[None])[0]
         lin = self.image.affine[:3, :3]
-        best: tuple[float, tuple[FloatArray, str]] | None = None
+        out: list[tuple[FloatArray, str]] = []
         for axis in range(3):
             normal = lin[:, axis] / np.linalg.norm(lin[:, axis])
-            in_plane = float(np.linalg.norm(err - (err @ normal) * normal))
             centre = ijk.copy()
             centre[axis] = np.clip(np.round(centre[axis]), 0, self.image.shape[axis] - 1)
-            origin = self.image.voxel_to_world(centre[None])[0]
-            seg = plane_contour(self.truth_vertices, self.truth_faces, normal, origin)
-            if not len(seg):
+            key = (axis, int(centre[axis]))
+            mids = self._contours.get(key)
+            if mids is None:
+                origin = self.image.voxel_to_world(centre[None])[0]
+                mids = plane_contour(self.truth_vertices, self.truth_faces, normal, origin).mean(axis=1)
+                self._contours[key] = mids
+            if not len(mids):
                 continue
-            p, dist = closest_on_segments(x, seg)
-            # the pixel the expert clicks: in-plane voxel rounding on that slice
-            pij = np.round(self.image.world_to_voxel(p[None])[0])
-            pij[axis] = centre[axis]
-            pij = np.clip(pij, 0, np.asarray(self.image.shape) - 1)
-            click = self.image.voxel_to_world(pij[None])[0]
-            key = -in_plane + 0.1 * dist
-            if best is None or key < best[0]:
-                best = (key, (click, AXES[axis]))
-        return None if best is None else best[1]
+            pts = mids[np.linalg.norm(mids - x, axis=1) < self.reach_mm]
+            if not len(pts):
+                continue
+            # the pixels the expert clicks: in-plane voxel rounding on that slice
+            pij = np.round(self.image.world_to_voxel(pts))
+            pij[:, axis] = centre[axis]
+            pij = np.unique(np.clip(pij, 0, np.asarray(self.image.shape) - 1), axis=0)
+            out.append((self.image.voxel_to_world(pij), AXES[axis]))
+        return out
 
 
 def run_oracle(model: Any, oracle: Oracle, iterations_per_click: int = 40,

@@ -36,6 +36,8 @@ PROTOCOL_ENGINE: dict[str, Any] = {
 }
 #: how the protocol's runs are prealigned before the initialisation mode (see ``prealign`` in the engine)
 PROTOCOL_PREALIGN = "similarity"
+#: iteration caps of a protocol run: initialisation, deformation, and after each of the oracle's clicks
+PROTOCOL_ITERATIONS: dict[str, int] = {"init_iterations": 60, "deform_iterations": 150, "iterations_per_click": 40}
 
 SWEEPS: dict[str, list[Any]] = {
     "clusters": [1, 50, 150, 300, 600],
@@ -84,8 +86,8 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
     """One registration: source -> target, automatic then with oracle clicks.
 
     params: {"source": {"id", "image", "surface"}, "target": {"id", "image", "labels", "surface"},
-    "group", "engine": EngineParams fields, "n_vertices" (2502), "init_iterations" (60),
-    "deform_iterations" (200), "budget" (10), "iterations_per_click" (40), "cache_dir",
+    "group", "engine": EngineParams fields, "n_vertices" (2502), "init_iterations",
+    "deform_iterations", "iterations_per_click" (defaults: ``PROTOCOL_ITERATIONS``), "budget" (10), "cache_dir",
     "session_out" (optional path of a session file to write), "tag" (free text)}.
     Returns the metrics before and after interaction, the clicks' Dice/MHD curve and timings.
     """
@@ -138,9 +140,9 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
     if method is not None:
         model.apply("prealign", method=method)
     model.set_mode("init")
-    n_init = model.converge(max_iterations=int(params.get("init_iterations", 60)))
+    n_init = model.converge(max_iterations=int(params.get("init_iterations", PROTOCOL_ITERATIONS["init_iterations"])))
     model.set_mode("deform")
-    n_def = model.converge(max_iterations=int(params.get("deform_iterations", 150)))
+    n_def = model.converge(max_iterations=int(params.get("deform_iterations", PROTOCOL_ITERATIONS["deform_iterations"])))
     t_auto = time.perf_counter() - t0
     before = measure()
     curve = [before]
@@ -148,7 +150,7 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
     clicks: list[Any] = []
     if budget > 0:
         oracle = Oracle(tv, tf, target_image, budget=budget)
-        clicks = run_oracle(model, oracle, int(params.get("iterations_per_click", 30)),
+        clicks = run_oracle(model, oracle, int(params.get("iterations_per_click", PROTOCOL_ITERATIONS["iterations_per_click"])),
                             after_click=lambda m, c: curve.append(measure()) if params.get("curve", True) else None)
         if not params.get("curve", True) and clicks:
             curve.append(measure())
@@ -253,6 +255,10 @@ def task_key(task: dict[str, Any]) -> str:
                       task.get("engine", {}), task.get("budget")]
     if task.get("training"):
         key.append({"prior": sorted(task["training"])})
+    if task.get("budget"):
+        from workbench.segmentation.oracle import ORACLE_VERSION
+
+        key.append({"oracle": ORACLE_VERSION, **PROTOCOL_ITERATIONS})
     return json.dumps(key, sort_keys=True)
 
 
