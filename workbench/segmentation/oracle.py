@@ -34,6 +34,9 @@ AXES = ("sagittal", "coronal", "axial")  # slice normal along voxel axis 0, 1, 2
 
 @dataclass
 class Click:
+    """One click: the point (mm) on the slice named ``axis``, the surface vertex its spring grabs when
+    placed and that vertex's distance to the truth (mm)."""
+
     point: tuple[float, float, float]
     axis: str
     vertex: int
@@ -133,8 +136,8 @@ class Oracle:
 
         The expert looks at the worst regions (smoothed vertex error, away from earlier clicks) and at
         the three orthogonal slices through each. Every pixel of the true contour on those slices within
-        ``reach_mm`` and not within ``exclusion_mm`` of an earlier click is a candidate; since a spring pulls the surface vertex u nearest to its point,
-        a candidate is worth d_u max(0, cos(point - x_u, truth_u - x_u)): the error of the vertex it grabs,
+        ``reach_mm`` and not within ``exclusion_mm`` of an earlier click is a candidate; since a spring
+        pulls the surface vertex u nearest to its point, a candidate is worth d_u max(0, cos(point - x_u, truth_u - x_u)): the error of the vertex it grabs,
         counted as far as the pull goes the way that vertex should move. The best candidate around the
         ``regions`` worst vertices wins.
         """
