@@ -41,6 +41,19 @@ def test_plan_pairs_every_member_with_every_other_within_groups(tmp_path):
     assert P.task_key(main[0]) != P.task_key({**main[0], "training": []})
 
 
+def test_resume_keys_change_with_the_oracle_only_for_runs_that_click(tmp_path, monkeypatch):
+    import workbench.segmentation.oracle as O
+
+    tasks = P.plan(_fake_cohort(tmp_path), sweep=True, sweep_pairs=2)
+    main = next(t for t in tasks if t["tag"] == "main")
+    sweep = next(t for t in tasks if t["tag"].startswith("sweep:"))
+    before = P.task_key(main), P.task_key(sweep)
+    assert P.task_key({**main, "iterations_per_click": 10}) != before[0]
+    monkeypatch.setattr(O, "ORACLE_VERSION", O.ORACLE_VERSION + 1)
+    assert P.task_key(main) != before[0]  # a new oracle reruns the clicking runs ...
+    assert P.task_key(sweep) == before[1]  # ... but not the automatic-only sweep
+
+
 def _result(group, before, after, tag="main", **extra):
     return {"tag": tag, "group": group, "source": "a", "target": "b", "initial_dice": 50.0, "initial_mhd": 5.0,
             "before_dice": before, "before_mhd": 3.0 - before / 100, "before_hd95": 5.0, "before_msd": 1.0,

@@ -258,7 +258,7 @@ def task_key(task: dict[str, Any]) -> str:
     if task.get("budget"):
         from workbench.segmentation.oracle import ORACLE_VERSION
 
-        key.append({"oracle": ORACLE_VERSION, **PROTOCOL_ITERATIONS})
+        key.append({"oracle": ORACLE_VERSION, **{k: task.get(k, v) for k, v in PROTOCOL_ITERATIONS.items()}})
     return json.dumps(key, sort_keys=True)
 
 
