@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from workbench.imaging.volume import Volume
-from workbench.segmentation.oracle import Oracle, closest_on_segments, plane_contour
+from workbench.segmentation.oracle import Oracle, plane_contour
 from workbench.segmentation.remesh import sphere_mesh
 
 
@@ -21,8 +21,6 @@ def test_plane_contour_of_sphere_is_a_circle():
     r = np.linalg.norm(seg[..., :2], axis=2)
     assert np.allclose(seg[..., 2], 6.0)
     assert np.all(np.abs(r - 8.0) < 0.1)  # sqrt(10^2 - 6^2)
-    q, d = closest_on_segments(np.array([0.0, 3.0, 6.0]), seg)
-    assert abs(d - 5.0) < 0.1 and q[1] > 7.9
 
 
 def test_first_click_lands_on_the_truth_above_the_dent():

@@ -72,18 +72,6 @@ def plane_contour(vertices: FloatArray, faces: IntArray, normal: FloatArray, ori
     return seg[filled == 2]
 
 
-def closest_on_segments(p: FloatArray, seg: FloatArray) -> tuple[FloatArray, float]:
-    """Closest point to ``p`` (3,) on segments (k, 2, 3) and its distance."""
-    a = seg[:, 0]
-    ab = seg[:, 1] - a
-    ll = np.einsum("ij,ij->i", ab, ab)
-    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
-    q = a + t[:, None] * ab
-    d = np.linalg.norm(q - p, axis=1)
-    k = int(np.argmin(d))
-    return q[k], float(d[k])
-
-
 @dataclass
 class Oracle:
     """Simulated expert for one target.
@@ -136,10 +124,11 @@ class Oracle:
 
         The expert looks at the worst regions (smoothed vertex error, away from earlier clicks) and at
         the three orthogonal slices through each. Every pixel of the true contour on those slices within
-        ``reach_mm`` and not within ``exclusion_mm`` of an earlier click is a candidate; since a spring
-        pulls the surface vertex u nearest to its point, a candidate is worth d_u max(0, cos(point - x_u, truth_u - x_u)): the error of the vertex it grabs,
-        counted as far as the pull goes the way that vertex should move. The best candidate around the
-        ``regions`` worst vertices wins.
+        ``reach_mm`` and not within ``exclusion_mm`` of an earlier click is a candidate. A spring pulls
+        the surface vertex u nearest to its point, so a candidate is worth
+        d_u max(0, cos(point - x_u, truth_u - x_u)): the error of the vertex it grabs, counted as far as
+        the pull goes the way that vertex should move. The best candidate around the ``regions`` worst
+        vertices wins.
         """
         if len(self.clicks) >= self.budget:
             return None
