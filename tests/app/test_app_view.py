@@ -349,6 +349,9 @@ def test_load_example_with_a_shape_prior_from_the_other_subjects(blob_cohort, tm
         assert prior is not None and prior.modes.shape[0] == 1
         assert model.params.prior_blend == PRIOR_BLEND_DEFAULT
         assert "prior_blend" in app.param_inputs
+        # and an appearance model: the mean profiles of the source's and that subject's images
+        assert model.params.appearance == "model" and prior.appearance is not None
+        assert prior.appearance.subjects == 2 and prior.appearance.length == model.params.profile_length
         saved = list((tmp_path / "priors").glob("prior-*.npz"))
         assert len(saved) == 1
         model.apply("set_mode", mode="deform")
@@ -360,5 +363,6 @@ def test_load_example_with_a_shape_prior_from_the_other_subjects(blob_cohort, tm
         # without the prior: thesis defaults, no prior
         app.load_example("F03", "F01", prior=False)
         assert app.state.model.source.prior is None and app.state.model.params.prior_blend == 0.0
+        assert app.state.model.params.appearance == "source"
     finally:
         app.stop()

@@ -134,3 +134,72 @@ def test_shape_prior_command_and_segment_with_it(files, capsys, tmp_path):
                  "--target", str(d / "tgt.nii.gz"), "--out", str(tmp_path / "bad"), "--n-vertices", "500",
                  "--prior", str(prior_path), "--prior-blend", "0.3"]) == 2
     assert "shape prior" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+
+
+def test_shape_prior_with_images_gives_an_appearance_model_the_segment_command_uses(files, capsys, tmp_path):
+    from workbench.imaging.io import write_surface
+    from workbench.segmentation.shape_prior import ShapePrior
+
+    d, src, tgt = files
+    others = []
+    for i, s in enumerate((1.05, 0.95)):
+        p = tmp_path / f"other{i}.ply"
+        write_surface(tgt.vertices * np.array([s, 1.0, 1.0]), tgt.faces, p)
+        others.append(str(p))
+    prior_path = tmp_path / "prior.npz"
+    base = ["shape-prior", "--source-surface", str(d / "src.ply"), "--surfaces", *others, "--n-vertices", "642",
+            "--out", str(prior_path)]
+    # one image per surface, or a message and no file
+    assert main([*base, "--images", str(d / "tgt.nii.gz")]) == 2
+    assert "one image per training surface" in capsys.readouterr().err and not prior_path.exists()
+    assert main([*base, "--images", str(d / "tgt.nii.gz"), str(d / "tgt.nii.gz"), "--source-image",
+                 str(d / "src.nii.gz"), "--profile-length", "20"]) == 0
+    text = capsys.readouterr().out
+    assert "appearance model: mean of 3 subjects' gradient_magnitude profiles, L = 20" in text
+    prior = ShapePrior.load(prior_path)
+    assert prior.appearance is not None and prior.appearance.profiles.shape == (642, 20)
+    seg = ["segment", "--source-image", str(d / "src.nii.gz"), "--source-surface", str(d / "src.ply"),
+           "--target", str(d / "tgt.nii.gz"), "--n-vertices", "642", "--prior", str(prior_path),
+           "--prior-blend", "0.3", "--appearance", "model", "--ground-truth", str(d / "tgt.ply")]
+    out = tmp_path / "seg"
+    assert main([*seg, "--out", str(out), *SMALL]) == 0
+    dice = float(capsys.readouterr().out.split("Dice ")[1].split(" %")[0])
+    assert dice > 90.0
+    model = replay(out / "session.json")
+    assert model.params.appearance == "model" and model.source.prior.sha256() == prior.sha256()
+    # other profile settings than the model's: refused with a message naming them, nothing written
+    small = [a if a != "20" else "30" for a in SMALL]
+    assert main([*seg, "--out", str(tmp_path / "bad"), *small]) == 2
+    assert "profile_length 30" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+
+
+def test_run_one_with_training_images_builds_and_reuses_the_appearance_model(files, tmp_path):
+    from workbench.imaging.io import write_surface
+    from workbench.segmentation.protocol import run_one
+    from workbench.segmentation.shape_prior import ShapePrior
+
+    d, _, tgt = files
+    train = []
+    for i, s in enumerate((1.05, 0.95)):
+        p = tmp_path / f"t{i}.ply"
+        write_surface(tgt.vertices * np.array([s, 1.0, 1.0]), tgt.faces, p)
+        train.append(str(p))
+    task = {
+        "source": {"id": "S", "image": str(d / "src.nii.gz"), "surface": str(d / "src.ply")},
+        "target": {"id": "T", "image": str(d / "tgt.nii.gz"), "labels": str(d / "tgt_labels.nii.gz"),
+                   "surface": str(d / "tgt.ply")},
+        "group": "g", "n_vertices": 642, "budget": 0, "init_iterations": 20, "deform_iterations": 30,
+        "cache_dir": str(tmp_path / "cache"), "training": train, "training_images": [str(d / "tgt.nii.gz")] * 2,
+        "engine": {"clusters": 40, "radius_mm": 4.0, "search_range": 3}, "session_out": str(tmp_path / "a.json"),
+    }
+    first = run_one(task)
+    assert len(list((tmp_path / "cache").glob("appearance_*.npz"))) == 1
+    second = run_one({**task, "session_out": str(tmp_path / "b.json")})  # from the cache: the same run
+    assert second["before_dice"] == first["before_dice"] and first["prior_shapes"] == 3
+    pa, pb = ShapePrior.load(tmp_path / "a.prior.npz"), ShapePrior.load(tmp_path / "b.prior.npz")
+    assert pa.appearance is not None and pa.appearance.subjects == 3 and pa.sha256() == pb.sha256()
+    model = replay(tmp_path / "a.json")
+    assert model.params.appearance == "model"
+    # without training images the run falls back to the source's own profiles
+    plain = run_one({**task, "training_images": [], "session_out": None})
+    assert plain["before_dice"] != first["before_dice"]

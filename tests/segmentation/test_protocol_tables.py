@@ -37,8 +37,13 @@ def test_plan_pairs_every_member_with_every_other_within_groups(tmp_path):
     for t in main + sweep:
         ids = {p.split("/")[-2] for p in t["training"]}
         assert ids == {f"{t['target']['id'][0]}{i:02d}" for i in (1, 2, 3)} - {t["source"]["id"], t["target"]["id"]}
-    assert all(not t["training"] for t in P.plan(tmp_path, sweep=False, prior=False))
+    # the appearance model's images are the same members' images
+    for t in main:
+        assert [p.split("/")[-2] for p in t["training_images"]] == [p.split("/")[-2] for p in t["training"]]
+        assert all(p.endswith("image.nii.gz") for p in t["training_images"])
+    assert all(not t["training"] and not t["training_images"] for t in P.plan(tmp_path, sweep=False, prior=False))
     assert P.task_key(main[0]) != P.task_key({**main[0], "training": []})
+    assert P.task_key(main[0]) != P.task_key({**main[0], "training_images": []})
 
 
 def test_resume_keys_change_with_the_oracle_only_for_runs_that_click(tmp_path, monkeypatch):

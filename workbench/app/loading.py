@@ -224,12 +224,15 @@ def _stem(name: str) -> str:
     return safe or "upload"
 
 
-def attach_cohort_prior(source: Any, examples: list[Example], exclude: set[str], cache_dir: StrPath) -> int:
+def attach_cohort_prior(source: Any, examples: list[Example], exclude: set[str], cache_dir: StrPath,
+                        appearance: dict[str, Any] | None = None) -> int:
     """Gives ``source`` (a ``SourceModel``) a statistical shape prior built from the surfaces of the cohort
     ``examples`` whose ids are not in ``exclude`` (the target's and the source's own). The prior is saved
     under ``cache_dir`` (correspondences are kept there too) and recorded in the source's origin, so
-    sessions replay with it. Returns the number of shapes (0 = too few subjects, no prior)."""
-    from workbench.imaging.io import read_surface
+    sessions replay with it. With ``appearance`` (profile settings: feature, blur_sigma_mm, length,
+    spacing_mm) it also holds the mean profiles of those subjects' images and the source's
+    (:mod:`~workbench.segmentation.appearance`). Returns the number of shapes (0 = too few subjects, no prior)."""
+    from workbench.imaging.io import read_surface, read_volume
     from workbench.segmentation.shape_prior import build_prior
 
     train = [e for e in examples if e.id not in exclude and e.surface is not None and e.surface.exists()]
@@ -239,7 +242,10 @@ def attach_cohort_prior(source: Any, examples: list[Example], exclude: set[str],
     for e in train:
         v, f = read_surface(e.surface)  # type: ignore[arg-type]
         surfaces.append((np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)))
-    prior = build_prior(source.vertices, source.faces, surfaces, cache_dir=Path(cache_dir) / "correspondences")
+    images = [read_volume(e.image) for e in train] if appearance is not None else None
+    prior = build_prior(source.vertices, source.faces, surfaces, cache_dir=Path(cache_dir) / "correspondences",
+                        images=images, source_image=source.image if images is not None else None,
+                        appearance=appearance)
     source.check_prior(prior)
     path = prior.save(Path(cache_dir) / f"prior-{prior.sha256()[:16]}.npz")
     source.prior = prior

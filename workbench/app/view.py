@@ -440,8 +440,9 @@ class WorkbenchApp:
     def load_example(self, target_id: str, source_id: str, build: bool = True, prior: bool = False) -> None:
         """Load a cohort subject as the target (with its ground truth) and another as the source.
 
-        prior: give the source a statistical shape prior from the other subjects of its group (never the
-        target) and build the model with ``prior_blend`` = PRIOR_BLEND_DEFAULT.
+        prior: give the source a statistical shape prior and an appearance model from the other subjects of
+        its group (never the target) and build the model with ``prior_blend`` = PRIOR_BLEND_DEFAULT and
+        ``appearance="model"``.
         """
         if target_id == source_id:
             raise WorkbenchError("choose a source model from another subject than the target")
@@ -451,13 +452,19 @@ class WorkbenchApp:
         shapes = 0
         if prior:
             group = [e for e in self.examples if e.group == s.group]
-            shapes = loading.attach_cohort_prior(source, group, {t.id, s.id}, self.work_dir / "priors")
+            from workbench.segmentation import EngineParams
+
+            d = EngineParams()
+            settings = {"feature": d.feature, "blur_sigma_mm": d.blur_sigma_mm, "length": d.profile_length,
+                        "spacing_mm": float(np.min(volume.spacing))}
+            shapes = loading.attach_cohort_prior(source, group, {t.id, s.id}, self.work_dir / "priors", settings)
         self.state.set_target(volume, name=t.id, truth=truth, origin={"path": str(t.image)})
         self.state.set_source(source, name=s.id)
         if build:
             from workbench.segmentation import EngineParams
 
-            self.state.build_model(EngineParams(prior_blend=PRIOR_BLEND_DEFAULT) if shapes else None)
+            self.state.build_model(EngineParams(prior_blend=PRIOR_BLEND_DEFAULT, appearance="model")
+                                   if shapes else None)
         if prior:
             self.notify(None, "Shape prior", f"{shapes} shapes of the {s.group} group (target left out)"
                         if shapes else "no other subjects in this group: no prior")

@@ -3,8 +3,8 @@
 Default case (issue 3): 2502 vertices, 300 clusters, L = 50, +-5 search on a 256 x 256 x 200 volume
 (synthetic blob pair at 0.94 mm). ``--cohort DIR`` measures a cohort pair instead; ``--protocol`` uses the
 protocol's engine settings (``PROTOCOL_ENGINE``: the region measure, L = 20) and its automatic sequence
-(prealignment, at most 60 initialisation and 150 deformation iterations) with a shape prior from the
-group's other members (built once, timed apart). Prints medians.
+(prealignment, at most 60 initialisation and 150 deformation iterations) with a shape prior and an
+appearance model from the group's other members (built once, timed apart). Prints medians.
 """
 
 from __future__ import annotations
@@ -34,11 +34,22 @@ def _case(args: argparse.Namespace) -> tuple[Any, Any, Any]:
             # as in the protocol: a shape prior from the group's other members (not the target)
             from workbench.segmentation.shape_prior import build_prior
 
+            from workbench.segmentation.params import EngineParams
+            from workbench.segmentation.protocol import PROTOCOL_ENGINE
+
             t0 = time.perf_counter()
-            train = [read_surface(e.surface) for e in entries if e.group == s.group and e.id not in (s.id, t.id)]
-            src.prior = build_prior(src.vertices, src.faces, [(np.asarray(a), np.asarray(b)) for a, b in train])
-            name += (f"; shape prior of {len(train) + 1} shapes ({src.prior.modes.shape[0]} modes) built in "
-                     f"{time.perf_counter() - t0:.1f} s")
+            target = read_volume(t.image)
+            members = [e for e in entries if e.group == s.group and e.id not in (s.id, t.id)]
+            train = [read_surface(e.surface) for e in members]
+            ep = EngineParams.from_dict(dict(PROTOCOL_ENGINE))
+            settings = {"feature": ep.feature, "blur_sigma_mm": ep.blur_sigma_mm, "length": ep.profile_length,
+                        "spacing_mm": float(np.min(target.spacing))}
+            src.prior = build_prior(src.vertices, src.faces, [(np.asarray(a), np.asarray(b)) for a, b in train],
+                                    images=[read_volume(e.image) for e in members], source_image=src.image,
+                                    appearance=settings)
+            name += (f"; shape prior and appearance model of {len(train) + 1} subjects "
+                     f"({src.prior.modes.shape[0]} modes) built in {time.perf_counter() - t0:.1f} s")
+            return src, target, name
         return src, read_volume(t.image), name
     from workbench.segmentation.synthetic import blob_pair
 

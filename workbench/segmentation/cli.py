@@ -130,14 +130,44 @@ def cmd_shape_prior(args: argparse.Namespace) -> int:
     for path in args.surfaces:
         tv, tf = read_surface(path)
         training.append(check_closed_surface(tv, tf, str(path)))
+    images = None
+    settings = None
+    source_image = None
+    if args.images is not None:
+        from workbench.errors import InputError
+        from workbench.imaging.io import read_volume
+        from workbench.segmentation.params import FEATURES
+
+        if len(args.images) != len(args.surfaces):
+            raise InputError(f"{len(args.images)} --images for {len(args.surfaces)} --surfaces: give one image "
+                             "per training surface, in the same order", "images")
+        if args.feature not in FEATURES:
+            raise InputError(f"--feature must be one of {', '.join(FEATURES)} (got {args.feature!r})", "feature")
+        if args.profile_length < 3 or not args.blur >= 0 or (args.spacing is not None and not args.spacing > 0):
+            raise InputError("--profile-length must be >= 3, --blur >= 0 and --spacing > 0", "appearance")
+        images = [read_volume(p) for p in args.images]
+        source_image = read_volume(args.source_image) if args.source_image else None
+        spacing = args.spacing if args.spacing is not None else float(min(images[0].spacing))
+        settings = {"feature": args.feature, "blur_sigma_mm": args.blur, "length": args.profile_length,
+                    "spacing_mm": spacing}
+    elif args.source_image is not None:
+        from workbench.errors import InputError
+
+        raise InputError("--source-image joins the appearance model, which needs --images", "source-image")
     t0 = time.perf_counter()
     prior = build_prior(v, f, training, max_modes=args.max_modes, limit=args.limit,
-                        progress=lambda i, n: print(f"  correspondence {i}/{n}", flush=True))
+                        progress=lambda i, n: print(f"  correspondence {i}/{n}", flush=True),
+                        images=images, source_image=source_image, appearance=settings)
     out = prior.save(args.out)
     print(f"shape prior of {1 + len(training)} shapes on {v.shape[0]} vertices: {prior.modes.shape[0]} modes, "
           f"RMS vertex displacement of 1 SD per mode {', '.join(f'{s:.2f}' for s in prior.sdev / v.shape[0] ** 0.5)} "
           f"mm; "
           f"{time.perf_counter() - t0:.1f} s; wrote {out}")
+    if prior.appearance is not None:
+        ap = prior.appearance
+        print(f"appearance model: mean of {ap.subjects} subjects' {ap.feature} profiles, L = {ap.length}, "
+              f"{ap.spacing_mm:g} mm spacing, blur {ap.blur_sigma_mm:g} mm; {int(ap.valid.sum())} of "
+              f"{ap.valid.size} vertices seen")
     return 0
 
 
@@ -200,6 +230,16 @@ def register(subparsers: Any) -> None:
     p.add_argument("--n-vertices", type=int, default=2502, help="remesh the source as `workbench segment` does")
     p.add_argument("--max-modes", type=int, default=None, help="keep at most this many modes [all]")
     p.add_argument("--limit", type=float, default=2.5, help="mode coefficients are bounded to +-limit SD [2.5]")
+    p.add_argument("--images", nargs="+", default=None,
+                   help="the training subjects' images, one per --surfaces entry in the same order: adds an "
+                        "appearance model (mean profiles; use it with the engine parameter appearance=model)")
+    p.add_argument("--source-image", default=None, help="the source image, averaged into the appearance model too")
+    p.add_argument("--profile-length", type=int, default=50, help="appearance profiles: samples L [50]")
+    p.add_argument("--feature", default="gradient_magnitude", help="appearance profiles: feature [gradient_magnitude]")
+    p.add_argument("--blur", type=float, default=1.0, help="appearance profiles: blur sigma, mm [1.0]")
+    p.add_argument("--spacing", type=float, default=None,
+                   help="appearance profiles: sample spacing, mm [the smallest voxel size of the first image; the "
+                        "engine's default is the target's smallest voxel size]")
     p.add_argument("--out", required=True, help="output .npz")
     p.set_defaults(func=cmd_shape_prior)
 

@@ -268,9 +268,15 @@ class SegmentationModel(CommandModel):
 
     def _reference_profiles(self) -> tuple[FloatArray, np.ndarray]:
         p = self.params
-        key = (p.feature, p.blur_sigma_mm, p.profile_length, self._spacing())
+        key: tuple[Any, ...] = (p.feature, p.blur_sigma_mm, p.profile_length, self._spacing())
+        if p.appearance == "model":
+            key = ("model", *key)
         r = self._refcache.get(key)
-        if r is None:
+        if r is None and p.appearance == "model":
+            model = self._appearance_model(p)
+            r = (model.profiles, model.valid)
+            self._refcache[key] = r
+        elif r is None:
             nrm = pr.vertex_normals(self._rest, self._faces, self._incidence)
             off = pr.profile_offsets(p.profile_length, self._spacing())
             prof, valid = pr.sample_profiles(self._feature("source"), self._rest, nrm, off)
@@ -292,8 +298,23 @@ class SegmentationModel(CommandModel):
         raise InputError(f"no similarity measure named {p.similarity!r}; available: "
                          f"{', '.join(sorted(set(found) | set(BUILTIN_MEASURES)))}", "similarity")
 
+    def _appearance_model(self, p: EngineParams) -> Any:
+        """The prior's appearance model, checked against the profile settings of ``p``."""
+        prior = self.source.prior
+        model = None if prior is None else prior.appearance
+        if model is None:
+            raise InputError("appearance 'model' needs a shape prior built with training images "
+                             "(workbench shape-prior --images ...); use appearance 'source'", "appearance")
+        why = model.mismatch(p.feature, p.blur_sigma_mm, p.profile_length, self._spacing(p))
+        if why:
+            raise InputError(f"the prior's appearance model was sampled with other settings: {why}; rebuild "
+                             "the prior with these settings or use appearance 'source'", "appearance")
+        return model
+
     def _check_params(self, p: EngineParams) -> None:
         self._similarity(p)
+        if p.appearance == "model":
+            self._appearance_model(p)
         if p.profile_spacing_mm is None and not np.min(self.target.spacing) > 0:
             raise InputError("target spacing must be positive", "target")
 
@@ -540,6 +561,8 @@ class SegmentationModel(CommandModel):
         for late in ("spring_brush_mm", "prior_blend"):  # added later: at 0, sessions made before it hash as they did
             if late in params and params[late] == 0:
                 del params[late]
+        if params.get("appearance") == "source":
+            del params["appearance"]
         cfg = json.dumps({
             "mode": self._mode, "params": params,
             "springs": [s.to_dict() for s in self.springs], "next": self._next_spring_id,

@@ -13,6 +13,8 @@ from typing import Any
 from workbench.errors import InputError
 
 FEATURES = ("gradient_magnitude", "directional", "intensity")
+#: where the reference profiles come from (see ``EngineParams.appearance``)
+APPEARANCES = ("source", "model")
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,9 @@ class EngineParams:
     region_min_score: a "region" shift is applied only if its score reaches this, in [-1, 1].
     region_outward_gain: an outward "region" shift must beat the unshifted score by this much; other
         outward moves follow the NCC profile match (>= 0).
+    appearance: the reference profiles the target's are matched with: "source" (the source image's, the
+        thesis) or "model" (the mean over the shape prior's training subjects,
+        :mod:`~workbench.segmentation.appearance`; needs a prior built with training images).
     """
 
     clusters: int = 300
@@ -86,6 +91,7 @@ class EngineParams:
     region_outside_mm: float = 5.0
     region_min_score: float = 0.1
     region_outward_gain: float = 0.6
+    appearance: str = "source"
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> InputError:
@@ -158,6 +164,8 @@ class EngineParams:
             raise bad("region_min_score", "must be in [-1, 1]")
         if not self.region_outward_gain >= 0:
             raise bad("region_outward_gain", "must be >= 0")
+        if self.appearance not in APPEARANCES:
+            raise bad("appearance", f"must be one of {', '.join(APPEARANCES)}")
         if self.init_transform not in ("rigid", "similarity"):
             raise bad("init_transform", "must be 'rigid' or 'similarity'")
         if self.max_iterations < 1:

@@ -10,6 +10,7 @@ out) so any executor can run it: a local process pool here, Dask elsewhere.
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import logging
 import os
@@ -33,6 +34,7 @@ PROTOCOL_ENGINE: dict[str, Any] = {
     "init_transform": "similarity", "clusters": 150, "similarity": "region", "profile_length": 20,
     "alpha_e": 0.5, "global_blend": 0.0, "min_gain": 0.05,
     "spring_stiffness": 1.0, "spring_weight": 100.0, "spring_brush_mm": 20.0, "prior_blend": 0.5,
+    "appearance": "model",
 }
 #: how the protocol's runs are prealigned before the initialisation mode (see ``prealign`` in the engine)
 PROTOCOL_PREALIGN = "similarity"
@@ -88,6 +90,7 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
     params: {"source": {"id", "image", "surface"}, "target": {"id", "image", "labels", "surface"},
     "group", "engine": EngineParams fields, "n_vertices" (2502), "init_iterations",
     "deform_iterations", "iterations_per_click" (defaults: ``PROTOCOL_ITERATIONS``), "budget" (10), "cache_dir",
+    "training" / "training_images" (the shape prior's surfaces and the appearance model's images, paths),
     "session_out" (optional path of a session file to write), "tag" (free text)}.
     Returns the metrics before and after interaction, the clicks' Dice/MHD curve and timings.
     """
@@ -107,17 +110,30 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
     target_image = read_volume(tgt["image"])
     labels = read_volume(tgt["labels"])
     tv, tf = _load_surface(tgt["surface"])
-    engine = EngineParams.from_dict({**PROTOCOL_ENGINE, **params.get("engine", {})})
+    values = {**PROTOCOL_ENGINE, **params.get("engine", {})}
+    if not params.get("training_images") and "appearance" not in params.get("engine", {}):
+        values["appearance"] = "source"  # no training images, no appearance model
+    engine = EngineParams.from_dict(values)
     origin = {"source_image": {"path": str(src["image"])}, "source_surface": {"path": str(src["surface"])},
               "target": {"path": str(tgt["image"])}}
-    source = SourceModel(source_image, sv, sf, None, origin)
+    if params.get("session_out"):
+        # remeshed from the file as a replay will do it, so the session's checksums refer to the file
+        ov, of = _load_surface(src["surface"])
+        source = SourceModel(source_image, ov, of, n_vertices, origin)
+    else:
+        source = SourceModel(source_image, sv, sf, None, origin)
     t_prior = 0.0
     if params.get("training"):
-        from workbench.segmentation.shape_prior import build_prior
-
         t_p = time.perf_counter()
-        source.prior = build_prior(source.vertices, source.faces,
-                                   [_load_surface(p) for p in params["training"]], cache_dir=params.get("cache_dir"))
+        images: list[str] | None = None
+        settings = None
+        if engine.appearance == "model" and params.get("training_images"):
+            images = list(params["training_images"])
+            settings = {"feature": engine.feature, "blur_sigma_mm": engine.blur_sigma_mm,
+                        "length": engine.profile_length,
+                        "spacing_mm": engine.profile_spacing_mm or float(np.min(target_image.spacing))}
+        source.prior = _cached_prior(source, [_load_surface(p) for p in params["training"]], params, images,
+                                     settings)
         source.check_prior(source.prior)
         t_prior = time.perf_counter() - t_p
         if params.get("session_out"):
@@ -175,11 +191,46 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _cached_prior(source: Any, training: list[tuple[np.ndarray, np.ndarray]], params: dict[str, Any],
+                  images: list[str] | None, settings: dict[str, Any] | None) -> Any:
+    """The run's shape prior (correspondences cached in ``cache_dir``); with training ``images`` and
+    profile ``settings`` also its appearance model, kept in ``cache_dir`` under the source mesh, the images'
+    and the settings' checksums (sweep runs share it)."""
+    from workbench.imaging.io import read_volume
+    from workbench.segmentation.appearance import AppearanceModel
+    from workbench.segmentation.shape_prior import ShapePrior, build_prior
+    from workbench.sessions.checksums import array_sha256
+
+    cache = params.get("cache_dir")
+    if images is None or settings is None:
+        return build_prior(source.vertices, source.faces, training, cache_dir=cache)
+    key = hashlib.sha256(json.dumps([array_sha256(source.vertices, source.faces), source.image_sha256,
+                                     [str(Path(p).resolve()) for p in images], settings],
+                                    sort_keys=True).encode()).hexdigest()[:24]
+    path = Path(cache) / f"appearance_{key}.npz" if cache else None
+    if path is not None and path.is_file():
+        with np.load(path) as z:
+            model = AppearanceModel(z["profiles"], z["valid"], settings["feature"], settings["blur_sigma_mm"],
+                                    settings["length"], settings["spacing_mm"], int(z["subjects"]))
+        prior = build_prior(source.vertices, source.faces, training, cache_dir=cache)
+        return ShapePrior(prior.mean, prior.modes, prior.sdev, prior.limit, prior.source_sha256, model)
+    prior = build_prior(source.vertices, source.faces, training, cache_dir=cache,
+                        images=[read_volume(p) for p in images], source_image=source.image, appearance=settings)
+    if path is not None and prior.appearance is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.npz")
+        np.savez(tmp, profiles=prior.appearance.profiles, valid=prior.appearance.valid,
+                 subjects=np.array(prior.appearance.subjects))
+        os.replace(tmp, path)
+    return prior
+
+
 # --- planning ----------------------------------------------------------------------------------------------
-def _training(members: list[dict[str, Any]], source: dict[str, Any], target: dict[str, Any]) -> list[str]:
-    """Surfaces for a run's shape prior: the group's members except the source (which joins by itself)
-    and the target (whose surface is the ground truth)."""
-    return [m["surface"] for m in members if m["id"] not in (source["id"], target["id"])]
+def _training(members: list[dict[str, Any]], source: dict[str, Any], target: dict[str, Any],
+              what: str = "surface") -> list[str]:
+    """Surfaces (or with ``what="image"`` their images) for a run's shape prior and appearance model: the
+    group's members except the source (which joins by itself) and the target (the run's unknown)."""
+    return [m[what] for m in members if m["id"] not in (source["id"], target["id"])]
 
 
 def _entries(cohort_dir: StrPath) -> list[dict[str, Any]]:
@@ -196,7 +247,8 @@ def plan(cohort_dir: StrPath, quick: bool = False, cache_dir: str | None = None,
     of pairs, automatic registration only, one parameter varied at a time).
 
     prior: each run gets a statistical shape prior from the expert surfaces of its group's other
-    members (never the target's: leave-target-out), see :mod:`~workbench.segmentation.shape_prior`."""
+    members (never the target's: leave-target-out), see :mod:`~workbench.segmentation.shape_prior`,
+    and an appearance model from their images (:mod:`~workbench.segmentation.appearance`)."""
     entries = _entries(cohort_dir)
     groups: dict[str, list[dict[str, Any]]] = {}
     for e in entries:
@@ -223,7 +275,8 @@ def plan(cohort_dir: StrPath, quick: bool = False, cache_dir: str | None = None,
                 _, s, t = by_group[g][i]
                 tasks.append({"tag": "main", "group": g, "source": s, "target": t, "budget": budget,
                               "cache_dir": cache_dir, "curve": curve,
-                              "training": _training(groups[g], s, t) if prior else []})
+                              "training": _training(groups[g], s, t) if prior else [],
+                              "training_images": _training(groups[g], s, t, "image") if prior else []})
     if sweep:
         k = 4 if quick else sweep_pairs
         sub = pairs[:: max(1, len(pairs) // k)][:k]
@@ -232,7 +285,8 @@ def plan(cohort_dir: StrPath, quick: bool = False, cache_dir: str | None = None,
                 for g, s, t in sub:
                     tasks.append({"tag": f"sweep:{name}", "group": g, "source": s, "target": t, "budget": 0,
                                   "engine": {name: value}, "cache_dir": cache_dir,
-                                  "training": _training(groups[g], s, t) if prior else []})
+                                  "training": _training(groups[g], s, t) if prior else [],
+                              "training_images": _training(groups[g], s, t, "image") if prior else []})
     return tasks
 
 
@@ -255,6 +309,8 @@ def task_key(task: dict[str, Any]) -> str:
                       task.get("engine", {}), task.get("budget")]
     if task.get("training"):
         key.append({"prior": sorted(task["training"])})
+    if task.get("training_images"):
+        key.append({"appearance": sorted(task["training_images"])})
     if task.get("budget"):
         from workbench.segmentation.oracle import ORACLE_VERSION
 

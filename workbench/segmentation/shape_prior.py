@@ -17,14 +17,18 @@ All coordinates are mm; shapes are (n, 3) arrays over the source mesh's vertices
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable
+import json
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from workbench.errors import InputError
+from workbench.imaging.volume import Volume
+from workbench.segmentation.appearance import AppearanceModel, build_appearance
 from workbench.segmentation.clusters import build_clusters, fit_goals, proper_rotations, single_cluster
 from workbench.segmentation.geometry import SurfaceLocator
 from workbench.types import FloatArray, IntArray, StrPath
@@ -56,6 +60,8 @@ class ShapePrior:
 
     ``limit``: coefficients are clipped to +-limit standard deviations when a shape is fitted.
     ``source_sha256``: checksum of the (remeshed) source mesh the shapes correspond to ("" = unchecked).
+    ``appearance``: optional mean image profiles of the training subjects at the same vertices
+    (:mod:`~workbench.segmentation.appearance`), used by the engine with ``appearance="model"``.
     """
 
     mean: FloatArray
@@ -63,6 +69,7 @@ class ShapePrior:
     sdev: FloatArray
     limit: float = 2.5
     source_sha256: str = ""
+    appearance: AppearanceModel | None = None
 
     def __post_init__(self) -> None:
         self.mean = np.asarray(self.mean, dtype=np.float64)
@@ -76,6 +83,9 @@ class ShapePrior:
             raise InputError(f"shape prior limit must be positive (got {self.limit})", "prior")
         if not (np.isfinite(self.mean).all() and np.isfinite(self.modes).all() and np.isfinite(self.sdev).all()):
             raise InputError("shape prior holds non-finite numbers", "prior")
+        if self.appearance is not None and self.appearance.profiles.shape[0] != self.mean.shape[0]:
+            raise InputError(f"the prior's appearance model has {self.appearance.profiles.shape[0]} vertices, "
+                             f"its shapes {self.mean.shape[0]}", "prior")
 
     @property
     def n_vertices(self) -> int:
@@ -83,7 +93,8 @@ class ShapePrior:
 
     @classmethod
     def build(cls, shapes: FloatArray | list[FloatArray], max_modes: int | None = None,
-              limit: float = 2.5, iterations: int = 10, source_sha256: str = "") -> ShapePrior:
+              limit: float = 2.5, iterations: int = 10, source_sha256: str = "",
+              appearance: AppearanceModel | None = None) -> ShapePrior:
         """Generalised Procrustes alignment (similarity, unit-size mean fixed to the first shape's size
         and pose) of ``shapes`` (k, n, 3) in correspondence, then PCA of the aligned shapes.
 
@@ -111,7 +122,7 @@ class ShapePrior:
         k = x.shape[0] - 1 if max_modes is None else min(int(max_modes), x.shape[0] - 1)
         sd = sv[:k] / np.sqrt(max(x.shape[0] - 1, 1))
         keep = sd > 1e-9 * max(float(sd.max(initial=0.0)), 1.0)
-        return cls(mean, vt[:k][keep], sd[keep], limit, source_sha256)
+        return cls(mean, vt[:k][keep], sd[keep], limit, source_sha256, appearance)
 
     def coefficients(self, shape: FloatArray, weights: FloatArray | None = None) -> FloatArray:
         """Mode coefficients (k,) of ``shape`` (n, 3) already in the mean's frame (weighted least squares)."""
@@ -156,12 +167,24 @@ class ShapePrior:
         h = hashlib.sha256()
         for a in (self.mean, self.modes, self.sdev, np.array([self.limit])):
             h.update(np.ascontiguousarray(a, dtype="<f8").tobytes())
+        if self.appearance is not None:  # priors without one keep their checksums
+            ap = self.appearance
+            h.update(np.ascontiguousarray(ap.profiles, dtype="<f8").tobytes())
+            h.update(np.ascontiguousarray(ap.valid, dtype=np.uint8).tobytes())
+            h.update(json.dumps([*ap.settings(), ap.subjects]).encode())
         return h.hexdigest()
 
     def save(self, path: StrPath) -> Path:
         p = Path(path)
+        extra: dict[str, Any] = {}
+        if self.appearance is not None:
+            ap = self.appearance
+            extra = {"appearance_profiles": ap.profiles, "appearance_valid": ap.valid,
+                     "appearance_settings": np.array(json.dumps({
+                         "feature": ap.feature, "blur_sigma_mm": ap.blur_sigma_mm, "length": ap.length,
+                         "spacing_mm": ap.spacing_mm, "subjects": ap.subjects}))}
         np.savez_compressed(p, format=np.array(PRIOR_FORMAT), mean=self.mean, modes=self.modes, sdev=self.sdev,
-                            limit=np.array(self.limit), source_sha256=np.array(self.source_sha256))
+                            limit=np.array(self.limit), source_sha256=np.array(self.source_sha256), **extra)
         return p if p.suffix == ".npz" else p.with_name(p.name + ".npz")
 
     @classmethod
@@ -171,8 +194,14 @@ class ShapePrior:
                 fmt = str(z["format"]) if "format" in z else ""
                 if fmt != PRIOR_FORMAT:
                     raise InputError(f"{path}: not a shape prior of format {PRIOR_FORMAT} (found {fmt!r})", "prior")
-                return cls(z["mean"], z["modes"], z["sdev"], float(z["limit"]), str(z["source_sha256"]))
-        except (OSError, ValueError, KeyError, EOFError) as e:
+                appearance = None
+                if "appearance_profiles" in z:
+                    meta = json.loads(str(z["appearance_settings"]))
+                    appearance = AppearanceModel(z["appearance_profiles"], z["appearance_valid"], str(meta["feature"]),
+                                                 float(meta["blur_sigma_mm"]), int(meta["length"]),
+                                                 float(meta["spacing_mm"]), int(meta["subjects"]))
+                return cls(z["mean"], z["modes"], z["sdev"], float(z["limit"]), str(z["source_sha256"]), appearance)
+        except (OSError, ValueError, KeyError, EOFError, TypeError) as e:
             raise InputError(f"{path}: cannot read the shape prior ({e})", "prior") from e
 
 
@@ -246,20 +275,45 @@ def cached_correspondence(vertices: FloatArray, faces: IntArray, target_vertices
 
 def build_prior(vertices: FloatArray, faces: IntArray, surfaces: list[tuple[FloatArray, IntArray]],
                 include_source: bool = True, max_modes: int | None = None, limit: float = 2.5,
-                cache_dir: StrPath | None = None, progress: Callable[[int, int], None] | None = None) -> ShapePrior:
+                cache_dir: StrPath | None = None, progress: Callable[[int, int], None] | None = None,
+                images: Sequence[Volume] | None = None, source_image: Volume | None = None,
+                appearance: dict[str, Any] | None = None) -> ShapePrior:
     """A prior on the source mesh (vertices (n, 3), faces) from training ``surfaces`` [(v, f), ...] (mm):
     each is put in correspondence by :func:`correspond`; the source's own shape joins them if
     ``include_source``. ``cache_dir`` keeps the correspondences (see :func:`cached_correspondence`);
-    ``progress(done, total)`` is called after each."""
+    ``progress(done, total)`` is called after each.
+
+    ``images`` (one per training surface, its subject's image) and ``appearance`` (the profile settings
+    ``feature``, ``blur_sigma_mm``, ``length``, ``spacing_mm``) add an appearance model: the mean unit
+    profile per vertex over the training images at their corresponded surfaces, plus ``source_image`` at
+    the source mesh if given (:func:`~workbench.segmentation.appearance.build_appearance`)."""
     from workbench.sessions.checksums import array_sha256
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
+    if images is not None and len(images) != len(surfaces):
+        raise InputError(f"{len(images)} training images for {len(surfaces)} training surfaces: give one image "
+                         "per surface", "prior")
+    if images is not None and appearance is None:
+        raise InputError("training images need the appearance settings (feature, blur_sigma_mm, length, "
+                         "spacing_mm)", "prior")
     shapes = [v] if include_source else []
+    corresponded = []
     for i, (tv, tf) in enumerate(surfaces):
-        shapes.append(cached_correspondence(v, f, tv, tf, cache_dir))
+        corresponded.append(cached_correspondence(v, f, tv, tf, cache_dir))
         if progress is not None:
             progress(i + 1, len(surfaces))
+    shapes.extend(corresponded)
     if len(shapes) < 2:
         raise InputError("a shape prior needs at least two shapes (the source and one training surface)", "prior")
-    return ShapePrior.build(np.array(shapes), max_modes=max_modes, limit=limit, source_sha256=array_sha256(v, f))
+    model = None
+    if images is not None and appearance is not None:
+        samples = ([(source_image, v)] if source_image is not None else []) + list(zip(images, corresponded))
+        for img, shp in samples:
+            if not img.contains(shp).all():
+                raise InputError("a training surface lies outside its image (check that surfaces and images "
+                                 "pair up and share the world frame)", "prior")
+        model = build_appearance(f, samples, str(appearance["feature"]), float(appearance["blur_sigma_mm"]),
+                                 int(appearance["length"]), float(appearance["spacing_mm"]))
+    return ShapePrior.build(np.array(shapes), max_modes=max_modes, limit=limit, source_sha256=array_sha256(v, f),
+                            appearance=model)
