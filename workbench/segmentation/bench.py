@@ -32,10 +32,9 @@ def _case(args: argparse.Namespace) -> tuple[Any, Any, Any]:
         name = f"cohort {s.id} -> {t.id}"
         if args.protocol:
             # as in the protocol: a shape prior from the group's other members (not the target)
-            from workbench.segmentation.shape_prior import build_prior
-
             from workbench.segmentation.params import EngineParams
             from workbench.segmentation.protocol import PROTOCOL_ENGINE
+            from workbench.segmentation.shape_prior import build_prior
 
             t0 = time.perf_counter()
             target = read_volume(t.image)
