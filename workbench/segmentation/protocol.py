@@ -191,11 +191,17 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _file_stamp(path: str) -> list[Any]:
+    st = Path(path).stat()
+    return [str(Path(path).resolve()), st.st_size, st.st_mtime_ns]
+
+
 def _cached_prior(source: Any, training: list[tuple[np.ndarray, np.ndarray]], params: dict[str, Any],
                   images: list[str] | None, settings: dict[str, Any] | None) -> Any:
     """The run's shape prior (correspondences cached in ``cache_dir``); with training ``images`` and
-    profile ``settings`` also its appearance model, kept in ``cache_dir`` under the source mesh, the images'
-    and the settings' checksums (sweep runs share it)."""
+    profile ``settings`` also its appearance model, kept in ``cache_dir`` under a key of the source mesh's
+    and image's checksums, the training images' files (path, size, modification time) and the settings
+    (sweep runs share it; a regenerated cohort gets a new one)."""
     from workbench.imaging.io import read_volume
     from workbench.segmentation.appearance import AppearanceModel
     from workbench.segmentation.shape_prior import ShapePrior, build_prior
@@ -205,7 +211,7 @@ def _cached_prior(source: Any, training: list[tuple[np.ndarray, np.ndarray]], pa
     if images is None or settings is None:
         return build_prior(source.vertices, source.faces, training, cache_dir=cache)
     key = hashlib.sha256(json.dumps([array_sha256(source.vertices, source.faces), source.image_sha256,
-                                     [str(Path(p).resolve()) for p in images], settings],
+                                     [_file_stamp(p) for p in images], settings],
                                     sort_keys=True).encode()).hexdigest()[:24]
     path = Path(cache) / f"appearance_{key}.npz" if cache else None
     if path is not None and path.is_file():
@@ -286,7 +292,7 @@ def plan(cohort_dir: StrPath, quick: bool = False, cache_dir: str | None = None,
                     tasks.append({"tag": f"sweep:{name}", "group": g, "source": s, "target": t, "budget": 0,
                                   "engine": {name: value}, "cache_dir": cache_dir,
                                   "training": _training(groups[g], s, t) if prior else [],
-                              "training_images": _training(groups[g], s, t, "image") if prior else []})
+                                  "training_images": _training(groups[g], s, t, "image") if prior else []})
     return tasks
 
 
