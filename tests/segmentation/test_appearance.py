@@ -14,7 +14,6 @@ from workbench.segmentation import profiles as pr
 from workbench.segmentation.appearance import AppearanceModel, unit_profiles
 from workbench.segmentation.geometry import fibonacci_sphere
 from workbench.segmentation.shape_prior import ShapePrior, build_prior
-from workbench.segmentation.synthetic import blob_subject
 from workbench.sessions.replay import replay
 
 CENTRE = np.array([24.0, 24.0, 24.0])
@@ -69,20 +68,11 @@ def test_mean_profile_ignores_contrast_and_washes_out_the_neighbours():
     assert np.mean(wrong == 2) > 0.9 and np.mean(right == 0) > 0.95
 
 
-@pytest.fixture(scope="module")
-def blobs():
-    src = blob_subject((40, 40, 36), 1.0, (10.0, 8.0, 7.0), seed=0)
-    tgt = blob_subject((40, 40, 36), 1.0, (11.5, 7.5, 6.5), (1.0, 0.5, 0.0), seed=1)
-    others = [blob_subject((40, 40, 36), 1.0, ax, seed=2 + i)
-              for i, ax in enumerate([(11.0, 8.0, 7.0), (12.0, 8.0, 7.0), (13.0, 8.0, 7.0)])]
-    return src, tgt, others
-
-
 SETTINGS = {"feature": "gradient_magnitude", "blur_sigma_mm": 1.0, "length": 12, "spacing_mm": 1.0}
 
 
-def test_build_prior_with_images_averages_the_subjects(blobs):
-    src, tgt, others = blobs
+def test_build_prior_with_images_averages_the_subjects(blob_case):
+    src, tgt, others = blob_case
     source = SourceModel(src.image, src.vertices, src.faces)
     prior = build_prior(source.vertices, source.faces, [(o.vertices, o.faces) for o in others],
                         images=[o.image for o in others], source_image=src.image, appearance=SETTINGS)
@@ -111,8 +101,7 @@ def test_build_prior_with_images_averages_the_subjects(blobs):
                     images=[o.image for o in others])
 
 
-def test_prior_file_round_trip_keeps_the_appearance_and_old_checksums(tmp_path, blobs):
-    src, _, others = blobs
+def test_prior_file_round_trip_keeps_the_appearance_and_old_checksums(tmp_path):
     rng = np.random.default_rng(0)
     n = 30
     ap = AppearanceModel(rng.normal(size=(n, 8)), rng.random(n) > 0.2, "directional", 0.5, 8, 0.75, 5)
@@ -135,8 +124,8 @@ def test_prior_file_round_trip_keeps_the_appearance_and_old_checksums(tmp_path, 
         AppearanceModel(np.zeros((n, 7)), np.ones(n, bool), "intensity", 0.0, 8, 1.0, 1)
 
 
-def test_engine_uses_the_model_profiles_and_refuses_bad_settings(blobs, tmp_path):
-    src, tgt, others = blobs
+def test_engine_uses_the_model_profiles_and_refuses_bad_settings(blob_case, tmp_path):
+    src, tgt, others = blob_case
     source = SourceModel(src.image, src.vertices, src.faces)
     prior = build_prior(source.vertices, source.faces, [(o.vertices, o.faces) for o in others],
                         images=[o.image for o in others], source_image=src.image, appearance=SETTINGS)

@@ -29,6 +29,18 @@ def files(tmp_path_factory):
     return d, src, tgt
 
 
+def _stretched(tgt, tmp_path, scales):
+    """Training surfaces: the target's surface stretched along x by each scale, written as PLY (paths)."""
+    from workbench.imaging.io import write_surface
+
+    out = []
+    for i, s in enumerate(scales):
+        p = tmp_path / f"other{i}.ply"
+        write_surface(tgt.vertices * np.array([s, 1.0, 1.0]), tgt.faces, p)
+        out.append(str(p))
+    return out
+
+
 def test_segment_writes_outputs_and_prints_metrics(files, capsys):
     d, src, tgt = files
     clicks = d / "clicks.json"
@@ -103,15 +115,10 @@ def test_run_one_returns_metrics(files, tmp_path):
 
 
 def test_shape_prior_command_and_segment_with_it(files, capsys, tmp_path):
-    from workbench.imaging.io import write_surface
     from workbench.segmentation.shape_prior import ShapePrior
 
     d, src, tgt = files
-    others = []
-    for i, s in enumerate((1.1, 0.9)):
-        p = tmp_path / f"other{i}.ply"
-        write_surface(tgt.vertices * np.array([s, 1.0, 1.0]), tgt.faces, p)
-        others.append(str(p))
+    others = _stretched(tgt, tmp_path, (1.1, 0.9))
     prior_path = tmp_path / "prior.npz"
     assert main(["shape-prior", "--source-surface", str(d / "src.ply"), "--surfaces", *others,
                  "--n-vertices", "642", "--out", str(prior_path)]) == 0
@@ -137,15 +144,10 @@ def test_shape_prior_command_and_segment_with_it(files, capsys, tmp_path):
 
 
 def test_shape_prior_with_images_gives_an_appearance_model_the_segment_command_uses(files, capsys, tmp_path):
-    from workbench.imaging.io import write_surface
     from workbench.segmentation.shape_prior import ShapePrior
 
     d, src, tgt = files
-    others = []
-    for i, s in enumerate((1.05, 0.95)):
-        p = tmp_path / f"other{i}.ply"
-        write_surface(tgt.vertices * np.array([s, 1.0, 1.0]), tgt.faces, p)
-        others.append(str(p))
+    others = _stretched(tgt, tmp_path, (1.05, 0.95))
     prior_path = tmp_path / "prior.npz"
     base = ["shape-prior", "--source-surface", str(d / "src.ply"), "--surfaces", *others, "--n-vertices", "642",
             "--out", str(prior_path)]
@@ -174,16 +176,11 @@ def test_shape_prior_with_images_gives_an_appearance_model_the_segment_command_u
 
 
 def test_run_one_with_training_images_builds_and_reuses_the_appearance_model(files, tmp_path):
-    from workbench.imaging.io import write_surface
     from workbench.segmentation.protocol import run_one
     from workbench.segmentation.shape_prior import ShapePrior
 
     d, _, tgt = files
-    train = []
-    for i, s in enumerate((1.05, 0.95)):
-        p = tmp_path / f"t{i}.ply"
-        write_surface(tgt.vertices * np.array([s, 1.0, 1.0]), tgt.faces, p)
-        train.append(str(p))
+    train = _stretched(tgt, tmp_path, (1.05, 0.95))
     task = {
         "source": {"id": "S", "image": str(d / "src.nii.gz"), "surface": str(d / "src.ply")},
         "target": {"id": "T", "image": str(d / "tgt.nii.gz"), "labels": str(d / "tgt_labels.nii.gz"),

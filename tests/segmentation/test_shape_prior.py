@@ -117,15 +117,6 @@ def test_prior_files_round_trip_and_bad_files(tmp_path, family):
         ShapePrior.build(family[3][:1])
 
 
-@pytest.fixture(scope="module")
-def blob_case():
-    src = blob_subject((40, 40, 36), 1.0, (10.0, 8.0, 7.0), seed=0)
-    tgt = blob_subject((40, 40, 36), 1.0, (11.5, 7.5, 6.5), (1.0, 0.5, 0.0), seed=1)
-    others = [blob_subject((40, 40, 36), 1.0, ax, seed=2 + i)
-              for i, ax in enumerate([(11.0, 8.0, 7.0), (12.0, 8.0, 7.0), (13.0, 8.0, 7.0)])]
-    return src, tgt, others
-
-
 def test_engine_prior_blend_and_checks(blob_case, tmp_path):
     src, tgt, others = blob_case
     source = SourceModel(src.image, src.vertices, src.faces)
