@@ -154,6 +154,8 @@ def test_shape_prior_with_images_gives_an_appearance_model_the_segment_command_u
     # one image per surface, or a message and no file
     assert main([*base, "--images", str(d / "tgt.nii.gz")]) == 2
     assert "one image per training surface" in capsys.readouterr().err and not prior_path.exists()
+    assert main([*base, "--images", str(d / "tgt.nii.gz"), str(d / "tgt.nii.gz"), "--feature", "edges"]) == 2
+    assert "feature" in capsys.readouterr().err and not prior_path.exists()
     assert main([*base, "--images", str(d / "tgt.nii.gz"), str(d / "tgt.nii.gz"), "--source-image",
                  str(d / "src.nii.gz"), "--profile-length", "20"]) == 0
     text = capsys.readouterr().out

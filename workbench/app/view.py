@@ -453,10 +453,9 @@ class WorkbenchApp:
         if prior:
             group = [e for e in self.examples if e.group == s.group]
             from workbench.segmentation import EngineParams
+            from workbench.segmentation.appearance import profile_settings
 
-            d = EngineParams()
-            settings = {"feature": d.feature, "blur_sigma_mm": d.blur_sigma_mm, "length": d.profile_length,
-                        "spacing_mm": float(np.min(volume.spacing))}
+            settings = profile_settings(EngineParams(), float(np.min(volume.spacing)))
             shapes = loading.attach_cohort_prior(source, group, {t.id, s.id}, self.work_dir / "priors", settings)
         self.state.set_target(volume, name=t.id, truth=truth, origin={"path": str(t.image)})
         self.state.set_source(source, name=s.id)

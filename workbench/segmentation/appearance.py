@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -71,6 +72,15 @@ class AppearanceModel:
         if abs(float(spacing_mm) - self.spacing_mm) > 1e-9:
             diff.append(f"profile spacing {float(spacing_mm):g} mm (model: {self.spacing_mm:g} mm)")
         return "; ".join(diff)
+
+
+def profile_settings(params: Any, target_spacing_mm: float) -> dict[str, Any]:
+    """The settings (feature, blur_sigma_mm, length, spacing_mm) an appearance model must be sampled with
+    to serve an engine with ``params`` (EngineParams) on a target whose smallest voxel size is
+    ``target_spacing_mm`` (mm; the profile spacing unless ``params.profile_spacing_mm`` is set)."""
+    return {"feature": params.feature, "blur_sigma_mm": float(params.blur_sigma_mm),
+            "length": int(params.profile_length),
+            "spacing_mm": float(params.profile_spacing_mm or target_spacing_mm)}
 
 
 def unit_profiles(profiles: FloatArray) -> FloatArray:

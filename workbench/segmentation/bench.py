@@ -32,6 +32,7 @@ def _case(args: argparse.Namespace) -> tuple[Any, Any, Any]:
         name = f"cohort {s.id} -> {t.id}"
         if args.protocol:
             # as in the protocol: a shape prior from the group's other members (not the target)
+            from workbench.segmentation.appearance import profile_settings
             from workbench.segmentation.params import EngineParams
             from workbench.segmentation.protocol import PROTOCOL_ENGINE
             from workbench.segmentation.shape_prior import build_prior
@@ -40,9 +41,7 @@ def _case(args: argparse.Namespace) -> tuple[Any, Any, Any]:
             target = read_volume(t.image)
             members = [e for e in entries if e.group == s.group and e.id not in (s.id, t.id)]
             train = [read_surface(e.surface) for e in members]
-            ep = EngineParams.from_dict(dict(PROTOCOL_ENGINE))
-            settings = {"feature": ep.feature, "blur_sigma_mm": ep.blur_sigma_mm, "length": ep.profile_length,
-                        "spacing_mm": float(np.min(target.spacing))}
+            settings = profile_settings(EngineParams.from_dict(dict(PROTOCOL_ENGINE)), float(np.min(target.spacing)))
             src.prior = build_prior(src.vertices, src.faces, [(np.asarray(a), np.asarray(b)) for a, b in train],
                                     images=[read_volume(e.image) for e in members], source_image=src.image,
                                     appearance=settings)

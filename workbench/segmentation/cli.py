@@ -136,20 +136,17 @@ def cmd_shape_prior(args: argparse.Namespace) -> int:
     if args.images is not None:
         from workbench.errors import InputError
         from workbench.imaging.io import read_volume
-        from workbench.segmentation.params import FEATURES
+        from workbench.segmentation.appearance import profile_settings
 
         if len(args.images) != len(args.surfaces):
             raise InputError(f"{len(args.images)} --images for {len(args.surfaces)} --surfaces: give one image "
                              "per training surface, in the same order", "images")
-        if args.feature not in FEATURES:
-            raise InputError(f"--feature must be one of {', '.join(FEATURES)} (got {args.feature!r})", "feature")
-        if args.profile_length < 3 or not args.blur >= 0 or (args.spacing is not None and not args.spacing > 0):
-            raise InputError("--profile-length must be >= 3, --blur >= 0 and --spacing > 0", "appearance")
+        # the engine's own checks of the profile settings (feature, length, blur, spacing)
+        ep = EngineParams(feature=args.feature, profile_length=args.profile_length, blur_sigma_mm=args.blur,
+                          profile_spacing_mm=args.spacing)
         images = [read_volume(p) for p in args.images]
         source_image = read_volume(args.source_image) if args.source_image else None
-        spacing = args.spacing if args.spacing is not None else float(min(images[0].spacing))
-        settings = {"feature": args.feature, "blur_sigma_mm": args.blur, "length": args.profile_length,
-                    "spacing_mm": spacing}
+        settings = profile_settings(ep, float(min(images[0].spacing)))
     elif args.source_image is not None:
         from workbench.errors import InputError
 

@@ -96,6 +96,7 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
     """
     from workbench.imaging.io import read_volume
     from workbench.segmentation import metrics as M
+    from workbench.segmentation.appearance import profile_settings
     from workbench.segmentation.engine import SegmentationModel
     from workbench.segmentation.oracle import Oracle, run_oracle
     from workbench.segmentation.params import EngineParams
@@ -129,9 +130,7 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
         settings = None
         if engine.appearance == "model" and params.get("training_images"):
             images = list(params["training_images"])
-            settings = {"feature": engine.feature, "blur_sigma_mm": engine.blur_sigma_mm,
-                        "length": engine.profile_length,
-                        "spacing_mm": engine.profile_spacing_mm or float(np.min(target_image.spacing))}
+            settings = profile_settings(engine, float(np.min(target_image.spacing)))
         source.prior = _cached_prior(source, [_load_surface(p) for p in params["training"]], params, images,
                                      settings)
         source.check_prior(source.prior)
