@@ -348,6 +348,11 @@ def test_load_example_with_a_shape_prior_from_the_other_subjects(blob_cohort, tm
         # source + the one subject that is neither source nor target: 2 shapes, 1 mode
         assert prior is not None and prior.modes.shape[0] == 1
         assert model.params.prior_blend == PRIOR_BLEND_DEFAULT
+        # the protocol's measured settings, not the thesis defaults
+        from workbench.segmentation.protocol import PROTOCOL_ENGINE
+        for name, value in PROTOCOL_ENGINE.items():
+            assert getattr(model.params, name) == value, name
+        assert model.params.profile_length == 20 and model.params.similarity == "region"
         assert "prior_blend" in app.param_inputs
         # and an appearance model: the mean profiles of the source's and that subject's images
         assert model.params.appearance == "model" and prior.appearance is not None

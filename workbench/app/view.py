@@ -39,6 +39,16 @@ PARAM_FIELDS = ("clusters", "radius_mm", "search_range", "alpha_i", "alpha_e", "
                 "prior_blend")
 #: prior_blend set when a model is built with a cohort shape prior (see ``load_example``)
 PRIOR_BLEND_DEFAULT = 0.5
+
+
+def cohort_prior_params() -> Any:
+    """EngineParams of a model built with a cohort shape prior: the evaluation protocol's settings
+    (``PROTOCOL_ENGINE``: the region measure, 150 clusters, L = 20, the appearance model, springs that move
+    a 20 mm patch), the ones the README's before/after-click figures were measured with."""
+    from workbench.segmentation import EngineParams
+    from workbench.segmentation.protocol import PROTOCOL_ENGINE
+
+    return EngineParams.from_dict({**PROTOCOL_ENGINE, "prior_blend": PRIOR_BLEND_DEFAULT, "appearance": "model"})
 LAYOUTS = ("3D", "axial", "coronal", "sagittal")
 
 
@@ -441,8 +451,8 @@ class WorkbenchApp:
         """Load a cohort subject as the target (with its ground truth) and another as the source.
 
         prior: give the source a statistical shape prior and an appearance model from the other subjects of
-        its group (never the target) and build the model with ``prior_blend`` = PRIOR_BLEND_DEFAULT and
-        ``appearance="model"``.
+        its group (never the target) and build the model with :func:`cohort_prior_params` (the protocol's
+        settings, ``prior_blend`` = PRIOR_BLEND_DEFAULT, ``appearance="model"``).
         """
         if target_id == source_id:
             raise WorkbenchError("choose a source model from another subject than the target")
@@ -452,18 +462,14 @@ class WorkbenchApp:
         shapes = 0
         if prior:
             group = [e for e in self.examples if e.group == s.group]
-            from workbench.segmentation import EngineParams
             from workbench.segmentation.appearance import profile_settings
 
-            settings = profile_settings(EngineParams(), float(np.min(volume.spacing)))
+            settings = profile_settings(cohort_prior_params(), float(np.min(volume.spacing)))
             shapes = loading.attach_cohort_prior(source, group, {t.id, s.id}, self.work_dir / "priors", settings)
         self.state.set_target(volume, name=t.id, truth=truth, origin={"path": str(t.image)})
         self.state.set_source(source, name=s.id)
         if build:
-            from workbench.segmentation import EngineParams
-
-            self.state.build_model(EngineParams(prior_blend=PRIOR_BLEND_DEFAULT, appearance="model")
-                                   if shapes else None)
+            self.state.build_model(cohort_prior_params() if shapes else None)
         if prior:
             self.notify(None, "Shape prior", f"{shapes} shapes of the {s.group} group (target left out)"
                         if shapes else "no other subjects in this group: no prior")
