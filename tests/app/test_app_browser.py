@@ -135,14 +135,17 @@ def test_segment_in_the_browser_click_undo_save_and_replay(chromium, phantom_fil
 def test_screenshot_shows_slices_contour_and_mesh(chromium, phantom_files, tmp_path):
     from PIL import Image
 
-    from workbench.app.demo import load_into
+    from workbench.app.demo import demo_params, load_into
 
     state = WorkbenchState()
     app = WorkbenchApp(state, port=0, work_dir=tmp_path)
     bp = BrowserPage(chromium, app)
     try:
-        load_into(state, phantom_files)
+        load_into(state, phantom_files, params=demo_params())
         state.start()
+        # as the expert would: the Segment tab's auto-align, then the deformation mode
+        state.submit("prealign", method="similarity").result(120.0)
+        state.submit("set_mode", mode="deform").result(10.0)
         bp.open()
         time.sleep(1.0)
         # a spring on the axial slice at the ground-truth boundary point farthest from the mesh

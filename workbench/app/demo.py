@@ -12,6 +12,7 @@ import logging
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -51,8 +52,20 @@ def prepare_subjects(out_dir: Path, spacing: float | None = None) -> dict[str, d
     return out
 
 
-def load_into(state: WorkbenchState, files: dict[str, dict[str, Path]], n_vertices: int = 2502) -> None:
-    """Load the target (with ground truth) and the source model from ``prepare_subjects`` files, build the model."""
+def demo_params() -> Any:
+    """EngineParams of the demo: the evaluation protocol's settings (``PROTOCOL_ENGINE``: the region
+    measure, 150 clusters, L = 20, ``alpha_e`` 0.5) without a shape prior. The thesis defaults (L = 50 samples,
+    ``alpha_e`` 1) reach 100 mm across on the demo's 2 mm voxels and drift into the neighbours there."""
+    from workbench.segmentation import EngineParams
+    from workbench.segmentation.protocol import PROTOCOL_ENGINE
+
+    return EngineParams.from_dict({**PROTOCOL_ENGINE, "prior_blend": 0.0, "appearance": "source"})
+
+
+def load_into(state: WorkbenchState, files: dict[str, dict[str, Path]], n_vertices: int = 2502,
+              params: Any = None) -> None:
+    """Load the target (with ground truth) and the source model from ``prepare_subjects`` files, build the
+    model (with ``params``, EngineParams; None = the engine's defaults)."""
     from workbench.imaging.io import read_surface, read_volume
     from workbench.segmentation import SourceModel
 
@@ -66,7 +79,7 @@ def load_into(state: WorkbenchState, files: dict[str, dict[str, Path]], n_vertic
     state.set_source(
         SourceModel.from_files(s["image"], s["surface"], n_vertices=n_vertices), name=s["image"].parent.name
     )
-    state.build_model()
+    state.build_model(params)
 
 
 def _cohort_files(cohort: Path) -> dict[str, dict[str, Path]] | None:
@@ -105,9 +118,9 @@ def run_demo(args: argparse.Namespace) -> int:
         cohort_dir=DEFAULT_COHORT if (DEFAULT_COHORT / "cohort.json").is_file() else None,
         work_dir=out,
     )
-    load_into(state, files)
+    load_into(state, files, params=demo_params())
     _say(f"Browser app: {app.url}")
-    _say("Press Start (Segment tab); click on a slice to add a spring; Ctrl+C to stop.")
+    _say("Segment tab: Auto-align, switch to deformation, Start; click on a slice to add a spring; Ctrl+C to stop.")
     try:
         while True:
             time.sleep(1.0)
