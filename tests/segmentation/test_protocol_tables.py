@@ -99,3 +99,16 @@ def test_journal_resumes_without_rerunning(tmp_path, monkeypatch):
     assert len(calls) == len(tasks) and len(out) == len(tasks)
     rep = P.report(tmp_path)
     assert rep["runs"] == len(tasks) and (tmp_path / "summary.csv").is_file()
+
+
+def test_protocol_params_carry_the_protocol_settings_with_or_without_a_prior():
+    from workbench.segmentation.params import EngineParams
+
+    with_prior = P.protocol_params()
+    for name, value in P.PROTOCOL_ENGINE.items():
+        assert getattr(with_prior, name) == value, name
+    bare = P.protocol_params(prior=False)
+    assert bare.prior_blend == 0.0 and bare.appearance == "source"
+    # everything else as with the prior, and different from the engine's (thesis) defaults
+    assert bare.updated(prior_blend=with_prior.prior_blend, appearance=with_prior.appearance) == with_prior
+    assert bare.clusters != EngineParams().clusters and bare.profile_length != EngineParams().profile_length

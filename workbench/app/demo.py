@@ -56,10 +56,9 @@ def demo_params() -> Any:
     """EngineParams of the demo: the evaluation protocol's settings (``PROTOCOL_ENGINE``: the region
     measure, 150 clusters, L = 20, ``alpha_e`` 0.5) without a shape prior. The thesis defaults (L = 50 samples,
     ``alpha_e`` 1) reach 100 mm across on the demo's 2 mm voxels and drift into the neighbours there."""
-    from workbench.segmentation import EngineParams
-    from workbench.segmentation.protocol import PROTOCOL_ENGINE
+    from workbench.segmentation.protocol import protocol_params
 
-    return EngineParams.from_dict({**PROTOCOL_ENGINE, "prior_blend": 0.0, "appearance": "source"})
+    return protocol_params(prior=False)
 
 
 def load_into(state: WorkbenchState, files: dict[str, dict[str, Path]], n_vertices: int = 2502,

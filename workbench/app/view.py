@@ -40,16 +40,16 @@ PARAM_FIELDS = ("clusters", "radius_mm", "search_range", "alpha_i", "alpha_e", "
 #: prior_blend set when a model is built with a cohort shape prior (see ``load_example``)
 PRIOR_BLEND_DEFAULT = 0.5
 
+LAYOUTS = ("3D", "axial", "coronal", "sagittal")
+
 
 def cohort_prior_params() -> Any:
     """EngineParams of a model built with a cohort shape prior: the evaluation protocol's settings
     (``PROTOCOL_ENGINE``: the region measure, 150 clusters, L = 20, the appearance model, springs that move
     a 20 mm patch), the ones the README's before/after-click figures were measured with."""
-    from workbench.segmentation import EngineParams
-    from workbench.segmentation.protocol import PROTOCOL_ENGINE
+    from workbench.segmentation.protocol import protocol_params
 
-    return EngineParams.from_dict({**PROTOCOL_ENGINE, "prior_blend": PRIOR_BLEND_DEFAULT, "appearance": "model"})
-LAYOUTS = ("3D", "axial", "coronal", "sagittal")
+    return protocol_params().updated(prior_blend=PRIOR_BLEND_DEFAULT, appearance="model")
 
 
 @dataclasses.dataclass

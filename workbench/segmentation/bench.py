@@ -33,15 +33,14 @@ def _case(args: argparse.Namespace) -> tuple[Any, Any, Any]:
         if args.protocol:
             # as in the protocol: a shape prior from the group's other members (not the target)
             from workbench.segmentation.appearance import profile_settings
-            from workbench.segmentation.params import EngineParams
-            from workbench.segmentation.protocol import PROTOCOL_ENGINE
+            from workbench.segmentation.protocol import protocol_params
             from workbench.segmentation.shape_prior import build_prior
 
             t0 = time.perf_counter()
             target = read_volume(t.image)
             members = [e for e in entries if e.group == s.group and e.id not in (s.id, t.id)]
             train = [read_surface(e.surface) for e in members]
-            settings = profile_settings(EngineParams.from_dict(dict(PROTOCOL_ENGINE)), float(np.min(target.spacing)))
+            settings = profile_settings(protocol_params(), float(np.min(target.spacing)))
             src.prior = build_prior(src.vertices, src.faces, [(np.asarray(a), np.asarray(b)) for a, b in train],
                                     images=[read_volume(e.image) for e in members], source_image=src.image,
                                     appearance=settings)
@@ -73,9 +72,9 @@ def main(argv: list[str] | None = None) -> int:
     out.write(f"case: {name}; target {target.shape} voxels, {src.vertices.shape[0]} vertices "
               f"(prepared in {time.perf_counter() - t0:.1f} s)\n")
     if args.protocol:
-        from workbench.segmentation.protocol import PROTOCOL_ENGINE, PROTOCOL_PREALIGN
+        from workbench.segmentation.protocol import PROTOCOL_PREALIGN, protocol_params
 
-        params = EngineParams.from_dict(dict(PROTOCOL_ENGINE))
+        params = protocol_params()
     else:
         params = EngineParams()
     rates: list[float] = []
