@@ -185,6 +185,13 @@ def test_metrics_match_an_independent_computation(app):
     assert got.mhd == pytest.approx(max(d.min(axis=1).mean(), d.min(axis=0).mean()))
     assert 0.0 < got.dice < 1.0 and got.mhd > 0
     assert len(got.history["mean_displacement"]) == frame.iteration
+    # the convergence plot shows the per-iteration mean displacement (the max is larger: not it)
+    app.state.step_once().result(10.0)
+    app._push_metrics(app.state.frame.iteration)
+    xs, ys = app.convergence_plot.data
+    mean = [h["mean_displacement"] for h in app.state.model.history]
+    assert np.allclose(ys, mean) and np.allclose(xs, np.arange(1, len(mean) + 1))
+    assert not np.allclose(ys, [h["max_displacement"] for h in app.state.model.history])
 
 
 def test_gui_session_replays_headlessly_bit_for_bit(app, tmp_path):

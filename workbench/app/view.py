@@ -958,9 +958,9 @@ class WorkbenchApp:
         if m.dice is None and m.mhd is None:
             lines.append("No ground truth for this image.")
         self.metrics_text.content = "  \n".join(lines)
-        key = next((k for k in m.history if "disp" in k), next(iter(m.history), None))
-        if key is not None and len(m.history[key]) >= 2:
-            y = np.asarray(m.history[key], dtype=np.float64)
+        disp = m.history.get("mean_displacement", [])
+        if len(disp) >= 2:
+            y = np.asarray(disp, dtype=np.float64)
             self.convergence_plot.data = (np.arange(1, y.size + 1, dtype=np.float64), y)
         if m.dice is not None or m.mhd is not None:
             self._metric_log.append(
