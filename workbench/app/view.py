@@ -39,7 +39,6 @@ PARAM_FIELDS = ("clusters", "radius_mm", "search_range", "alpha_i", "alpha_e", "
                 "prior_blend")
 #: prior_blend set when a model is built with a cohort shape prior (see ``load_example``)
 PRIOR_BLEND_DEFAULT = 0.5
-
 LAYOUTS = ("3D", "axial", "coronal", "sagittal")
 
 

@@ -38,17 +38,6 @@ PROTOCOL_ENGINE: dict[str, Any] = {
 }
 #: how the protocol's runs are prealigned before the initialisation mode (see ``prealign`` in the engine)
 PROTOCOL_PREALIGN = "similarity"
-
-
-def protocol_params(prior: bool = True) -> Any:
-    """EngineParams with the protocol's settings (``PROTOCOL_ENGINE``); ``prior=False`` for a source without
-    a shape prior or appearance model (``prior_blend`` 0, the source's own profiles)."""
-    from workbench.segmentation.params import EngineParams
-
-    values = dict(PROTOCOL_ENGINE)
-    if not prior:
-        values.update(prior_blend=0.0, appearance="source")
-    return EngineParams.from_dict(values)
 #: iteration caps of a protocol run: initialisation, deformation, and after each of the oracle's clicks
 PROTOCOL_ITERATIONS: dict[str, int] = {"init_iterations": 60, "deform_iterations": 150, "iterations_per_click": 40}
 
@@ -65,6 +54,17 @@ QUICK_SWEEPS: dict[str, list[Any]] = {
     "search_range": [3, 8],
     "alpha_e": [0.5, 1.5],
 }
+
+
+def protocol_params(prior: bool = True) -> Any:
+    """EngineParams with the protocol's settings (``PROTOCOL_ENGINE``); ``prior=False`` for a source without
+    a shape prior or appearance model (``prior_blend`` 0, the source's own profiles)."""
+    from workbench.segmentation.params import EngineParams
+
+    values = dict(PROTOCOL_ENGINE)
+    if not prior:
+        values.update(prior_blend=0.0, appearance="source")
+    return EngineParams.from_dict(values)
 
 
 # --- one run ---------------------------------------------------------------------------------------------
