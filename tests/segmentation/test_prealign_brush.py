@@ -117,3 +117,29 @@ def test_brush_zero_keeps_old_state_hashes():
     assert a.state_sha256() == b.state_sha256() != c.state_sha256()
     with pytest.raises(InputError, match="spring_brush_mm"):
         EngineParams(spring_brush_mm=-1.0)
+
+
+def test_spring_hysteresis_keeps_the_pulled_vertex_until_another_is_clearly_nearer():
+    src = blob_subject((48, 48, 40), 1.0, AXES, seed=0, neighbour=False)
+    m = _flat(src)
+    x = m.vertices
+    cur = 0
+    other = int(np.argsort(np.linalg.norm(x - x[cur], axis=1))[1])  # its nearest neighbour
+    e = x[other] - x[cur]
+    gap = float(np.linalg.norm(e))
+    # a point on the segment, 0.4 x gap from the other vertex: distances 0.6 gap (cur) and 0.4 gap (other)
+    point = x[cur] + 0.6 * e
+    d = np.linalg.norm(x - point, axis=1)
+    assert int(np.argmin(d)) == other and np.isclose(d[cur] - d[other], 0.2 * gap)
+    assert m._spring_vertex(point, cur, 0.0) == other  # the thesis: always the nearest
+    assert m._spring_vertex(point, cur, 0.1 * gap) == other  # margin below 0.2 gap: switches
+    assert m._spring_vertex(point, cur, 0.3 * gap) == cur  # within the margin: keeps it
+    assert m._spring_vertex(point, -1, 0.3 * gap) == other  # no vertex yet: the nearest
+
+
+def test_spring_hysteresis_zero_keeps_old_state_hashes_and_rejects_negative():
+    src = blob_subject((48, 48, 40), 1.0, AXES, seed=0, neighbour=False)
+    a, b, c = _flat(src), _flat(src, spring_hysteresis_mm=0.0), _flat(src, spring_hysteresis_mm=1.0)
+    assert a.state_sha256() == b.state_sha256() != c.state_sha256()
+    with pytest.raises(InputError, match="spring_hysteresis_mm"):
+        EngineParams(spring_hysteresis_mm=-0.5)

@@ -59,6 +59,21 @@ def test_resume_keys_change_with_the_oracle_only_for_runs_that_click(tmp_path, m
     assert P.task_key(sweep) == before[1]  # ... but not the automatic-only sweep
 
 
+def test_resume_keys_change_with_the_protocol_settings(tmp_path, monkeypatch):
+    tasks = P.plan(_fake_cohort(tmp_path), sweep=True, sweep_pairs=2)
+    main = next(t for t in tasks if t["tag"] == "main")
+    sweep = next(t for t in tasks if t["tag"].startswith("sweep:"))
+    before = P.task_key(main), P.task_key(sweep)
+    # a changed protocol setting reruns every run it acts on: no stale results under a new configuration
+    monkeypatch.setitem(P.PROTOCOL_ENGINE, "alpha_e", P.PROTOCOL_ENGINE["alpha_e"] + 0.1)
+    assert P.task_key(main) != before[0] and P.task_key(sweep) != before[1]
+    monkeypatch.undo()
+    assert (P.task_key(main), P.task_key(sweep)) == before
+    # a spring setting acts only where the oracle clicks
+    monkeypatch.setitem(P.PROTOCOL_ENGINE, "spring_hysteresis_mm", 2.5)
+    assert P.task_key(main) != before[0] and P.task_key(sweep) == before[1]
+
+
 def _result(group, before, after, tag="main", **extra):
     return {"tag": tag, "group": group, "source": "a", "target": "b", "initial_dice": 50.0, "initial_mhd": 5.0,
             "before_dice": before, "before_mhd": 3.0 - before / 100, "before_hd95": 5.0, "before_msd": 1.0,

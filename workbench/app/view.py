@@ -45,7 +45,8 @@ LAYOUTS = ("3D", "axial", "coronal", "sagittal")
 def cohort_prior_params() -> Any:
     """EngineParams of a model built with a cohort shape prior: the evaluation protocol's settings
     (``PROTOCOL_ENGINE``: the region measure, 150 clusters, L = 20, the appearance model, springs that move
-    a 20 mm patch), the ones the README's before/after-click figures were measured with."""
+    a 20 mm patch and keep their vertex within 1 mm), the ones the README's before/after-click figures
+    were measured with."""
     from workbench.segmentation.protocol import protocol_params
 
     return protocol_params().updated(prior_blend=PRIOR_BLEND_DEFAULT, appearance="model")

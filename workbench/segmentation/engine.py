@@ -427,6 +427,15 @@ class SegmentationModel(CommandModel):
         d = self._x - point
         return int(np.argmin(np.einsum("ij,ij->i", d, d)))
 
+    def _spring_vertex(self, point: np.ndarray, current: int, hysteresis: float) -> int:
+        """The vertex a spring at ``point`` (3,) mm pulls this iteration: the nearest one, unless the one it
+        pulled last (``current``) is within ``hysteresis`` mm of being as near."""
+        d = np.sqrt(np.einsum("ij,ij->i", self._x - point, self._x - point))
+        v = int(np.argmin(d))
+        if hysteresis > 0 and 0 <= current < d.size and d[current] <= d[v] + hysteresis:
+            return current
+        return v
+
     def step(self, n: int = 1) -> None:
         """Runs ``n`` iterations (not a recorded command: the live loop calls it; use ``run`` to record)."""
         for _ in range(int(n)):
@@ -443,7 +452,7 @@ class SegmentationModel(CommandModel):
             for sid in sorted(self._springs):
                 s = self._springs[sid]
                 pt = np.asarray(s.point)
-                v = self._nearest_vertex(pt)
+                v = self._spring_vertex(pt, s.vertex, p.spring_hysteresis_mm)
                 if v != s.vertex:
                     self._springs[sid] = Spring(s.id, s.point, v, s.stiffness)
                 pulls.append((v, pt, s.stiffness, p.spring_weight))
@@ -558,7 +567,7 @@ class SegmentationModel(CommandModel):
         params = self.params.to_dict()
         if params["similarity"] != "region":  # the region measure's settings have no effect then
             params = {k: v for k, v in params.items() if not k.startswith("region_")}
-        for late in ("spring_brush_mm", "prior_blend"):  # added later: at 0, sessions made before it hash as they did
+        for late in ("spring_brush_mm", "spring_hysteresis_mm", "prior_blend"):  # added later: at 0, sessions made before it hash as they did
             if late in params and params[late] == 0:
                 del params[late]
         if params.get("appearance") == "source":

@@ -50,6 +50,10 @@ class EngineParams:
         this distance): the expert's click overrides the image locally (0 = no fading).
     spring_brush_mm: a click moves a patch: the spring's pull on its vertex is also applied to the
         vertices within this distance, fading smoothly to zero at it (0 = the vertex alone, the thesis).
+    spring_hysteresis_mm: a spring is re-attached to the vertex nearest its point every iteration, but
+        keeps the vertex it pulled last while that one is within this distance of being the nearest
+        (0 = always the nearest, the thesis). Without it the pulled vertex and its neighbours can trade
+        places every iteration, and the surface streams through the spring point and folds.
     prior_blend: in deformation mode, weight in [0, 1) of the source's statistical shape prior
         (:mod:`~workbench.segmentation.shape_prior`): a vertex's goal moves prior_blend x (1 - e) toward
         the prior's fit, e in [0, 1] being the image evidence there (its best similarity score), so the
@@ -86,6 +90,7 @@ class EngineParams:
     min_gain: float = 0.0
     spring_radius_mm: float = 8.0
     spring_brush_mm: float = 0.0
+    spring_hysteresis_mm: float = 0.0
     prior_blend: float = 0.0
     region_inside_mm: float = 5.0
     region_outside_mm: float = 5.0
@@ -106,7 +111,7 @@ class EngineParams:
                     raise bad(name, "must be an integer")
         for name in ("radius_mm", "profile_spacing_mm", "alpha_e", "alpha_i", "spring_stiffness", "spring_weight",
                      "drag_stiffness", "plastic", "blur_sigma_mm", "min_similarity", "tolerance_mm", "global_blend",
-                     "min_gain", "spring_radius_mm", "spring_brush_mm", "prior_blend", "region_inside_mm",
+                     "min_gain", "spring_radius_mm", "spring_brush_mm", "spring_hysteresis_mm", "prior_blend", "region_inside_mm",
                      "region_outside_mm", "region_min_score", "region_outward_gain"):
             v = getattr(self, name)
             if v is None and name == "profile_spacing_mm":
@@ -153,6 +158,8 @@ class EngineParams:
             raise bad("spring_radius_mm", "must be >= 0")
         if not self.spring_brush_mm >= 0:
             raise bad("spring_brush_mm", "must be >= 0")
+        if not self.spring_hysteresis_mm >= 0:
+            raise bad("spring_hysteresis_mm", "must be >= 0")
         if not 0 <= self.prior_blend < 1 or not 0 <= self.global_blend + self.prior_blend < 1:
             raise bad("prior_blend", "must be in [0, 1), and with global_blend below 1")
         if not self.min_gain >= 0:

@@ -33,8 +33,8 @@ log = logging.getLogger(__name__)
 PROTOCOL_ENGINE: dict[str, Any] = {
     "init_transform": "similarity", "clusters": 150, "similarity": "region", "profile_length": 20,
     "alpha_e": 0.5, "global_blend": 0.0, "min_gain": 0.05,
-    "spring_stiffness": 1.0, "spring_weight": 100.0, "spring_brush_mm": 20.0, "prior_blend": 0.5,
-    "appearance": "model",
+    "spring_stiffness": 1.0, "spring_weight": 100.0, "spring_brush_mm": 20.0, "spring_hysteresis_mm": 1.0,
+    "prior_blend": 0.5, "appearance": "model",
 }
 #: how the protocol's runs are prealigned before the initialisation mode (see ``prealign`` in the engine)
 PROTOCOL_PREALIGN = "similarity"
@@ -320,9 +320,14 @@ def _progress(done: int, total: int, start: float, stream: Any = sys.stderr) -> 
 
 
 def task_key(task: dict[str, Any]) -> str:
-    """Identity of a task (tag, pair, engine overrides) for resuming an interrupted protocol."""
+    """Identity of a task for resuming an interrupted protocol: tag, pair, the engine settings it runs
+    with (``PROTOCOL_ENGINE`` and the task's overrides; without clicks the springs' settings, which then
+    have no effect, are left out), budget, training sets and the oracle's version."""
+    engine = {**PROTOCOL_ENGINE, **task.get("engine", {})}
+    if not task.get("budget"):
+        engine = {k: v for k, v in engine.items() if not k.startswith("spring_")}
     key: list[Any] = [task.get("tag"), task["source"].get("id"), task["target"].get("id"),
-                      task.get("engine", {}), task.get("budget")]
+                      engine, task.get("budget")]
     if task.get("training"):
         key.append({"prior": sorted(task["training"])})
     if task.get("training_images"):
