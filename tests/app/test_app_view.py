@@ -372,9 +372,13 @@ def test_load_example_with_a_shape_prior_from_the_other_subjects(blob_cohort, tm
         model.save_session(path)
         back = replay(path)  # the prior is read back from the work folder; bit for bit
         assert back.source.prior.sha256() == prior.sha256()
-        # without the prior: thesis defaults, no prior
+        # without the prior: thesis defaults (but springs with hysteresis), no prior
         app.load_example("F03", "F01", prior=False)
         assert app.state.model.source.prior is None and app.state.model.params.prior_blend == 0.0
         assert app.state.model.params.appearance == "source"
+        from workbench.app.state import SPRING_HYSTERESIS_MM
+        from workbench.segmentation import EngineParams
+        assert app.state.model.params == EngineParams(spring_hysteresis_mm=SPRING_HYSTERESIS_MM)
+        assert app.param_inputs["spring_hysteresis_mm"].value == SPRING_HYSTERESIS_MM
     finally:
         app.stop()

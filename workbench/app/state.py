@@ -24,6 +24,11 @@ from workbench.types import FloatArray, StrPath
 
 log = logging.getLogger(__name__)
 
+#: spring hysteresis (mm) of models built without explicit parameters: the thesis' engine defaults
+#: otherwise, but springs that keep their vertex, so clicks do not stream the surface through their point
+#: and fold it (see ``EngineParams.spring_hysteresis_mm``)
+SPRING_HYSTERESIS_MM = 1.0
+
 EventListener = Callable[[str], None]
 
 
@@ -196,7 +201,7 @@ class WorkbenchState:
             if self.source is None:
                 raise InputError("choose a source model first", "source")
             self._drop_model()
-            self.params = params if params is not None else EngineParams()
+            self.params = params if params is not None else EngineParams(spring_hysteresis_mm=SPRING_HYSTERESIS_MM)
             inputs = dict(getattr(self.source, "origin", None) or {})
             if self.target_origin:
                 inputs["target"] = dict(self.target_origin)
