@@ -430,9 +430,9 @@ class SegmentationModel(CommandModel):
     def _spring_vertex(self, point: np.ndarray, current: int, hysteresis: float) -> int:
         """The vertex a spring at ``point`` (3,) mm pulls this iteration: the nearest one, unless the one it
         pulled last (``current``) is within ``hysteresis`` mm of being as near."""
-        d = np.sqrt(np.einsum("ij,ij->i", self._x - point, self._x - point))
-        v = int(np.argmin(d))
-        if hysteresis > 0 and 0 <= current < d.size and d[current] <= d[v] + hysteresis:
+        d2 = np.einsum("ij,ij->i", self._x - point, self._x - point)
+        v = int(np.argmin(d2))  # on squared distances, as the thesis' choice always was (bit for bit)
+        if hysteresis > 0 and 0 <= current < d2.size and np.sqrt(d2[current]) <= np.sqrt(d2[v]) + hysteresis:
             return current
         return v
 
