@@ -135,6 +135,17 @@ def test_spring_hysteresis_keeps_the_pulled_vertex_until_another_is_clearly_near
     assert m._spring_vertex(point, cur, 0.1 * gap) == other  # margin below 0.2 gap: switches
     assert m._spring_vertex(point, cur, 0.3 * gap) == cur  # within the margin: keeps it
     assert m._spring_vertex(point, -1, 0.3 * gap) == other  # no vertex yet: the nearest
+    # and the iteration uses it: a spring last attached to cur keeps it within the margin, else moves on
+    from workbench.segmentation.engine import Spring
+
+    for margin, expected in ((0.3 * gap, cur), (0.1 * gap, other)):
+        mm = _flat(src, spring_hysteresis_mm=margin)
+        sid = mm.add_spring(point)
+        s = mm._springs[sid]
+        assert s.vertex == other
+        mm._springs[sid] = Spring(s.id, s.point, cur, s.stiffness)
+        mm.step(1)
+        assert mm.springs[0].vertex == expected, margin
 
 
 def test_spring_hysteresis_zero_keeps_old_state_hashes_and_rejects_negative():
