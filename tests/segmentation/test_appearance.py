@@ -111,8 +111,10 @@ def test_prior_file_round_trip_keeps_the_appearance_and_old_checksums(tmp_path):
     assert back.appearance is not None and back.sha256() == with_ap.sha256()
     assert np.array_equal(back.appearance.profiles, ap.profiles) and np.array_equal(back.appearance.valid, ap.valid)
     assert back.appearance.settings() == ("directional", 0.5, 8, 0.75) and back.appearance.subjects == 5
-    # a prior without an appearance model hashes exactly as the format always did
-    plain = ShapePrior.build(shapes)
+    # a prior without an appearance model (and a size factor of 1, as files saved before it read) hashes
+    # exactly as the format always did
+    built = ShapePrior.build(shapes)
+    plain = ShapePrior(built.mean, built.modes, built.sdev, built.limit)
     h = hashlib.sha256()
     for a in (plain.mean, plain.modes, plain.sdev, np.array([plain.limit])):
         h.update(np.ascontiguousarray(a, dtype="<f8").tobytes())

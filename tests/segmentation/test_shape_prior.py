@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from workbench.errors import FormatError, InputError
+from workbench.errors import CommandError, FormatError, InputError
 from workbench.imaging.volume import Volume
 from workbench.segmentation import EngineParams, SegmentationModel, SourceModel
 from workbench.segmentation.geometry import SurfaceLocator, fibonacci_sphere
@@ -169,3 +169,95 @@ def test_engine_prior_blend_and_checks(blob_case, tmp_path):
     with pytest.raises(FormatError, match="prior"):
         replay(path, inputs={"source_image": src.image, "source_surface": (src.vertices, src.faces),
                              "target": blank, "prior": other})
+
+
+def test_size_factor_is_the_training_shapes_typical_size(family, tmp_path):
+    base = family[0]
+    scales = np.array([1.0, 1.3, 0.8, 1.1])
+    shapes = np.array([_similar(base, s, (0.2 * i, 0.1, -0.1 * i), (3.0 * i, 1.0, -i)) for i, s in enumerate(scales)])
+    prior = ShapePrior.build(shapes)
+    # the Procrustes mean has the first shape's size (scale 1): the factor is the scales' geometric mean
+    want = float(np.exp(np.log(scales).mean()))
+    assert prior.size_factor == pytest.approx(want, rel=1e-6)
+    t = prior.template()
+    c = prior.mean.mean(axis=0)
+    assert np.allclose(t.mean(axis=0), c)
+    assert np.allclose(t - c, want * (prior.mean - c), atol=1e-9)
+    # saved and read back; a factor of 1 hashes as priors without the field did, another factor does not
+    back = ShapePrior.load(prior.save(tmp_path / "sized.npz"))
+    assert back.size_factor == prior.size_factor and back.sha256() == prior.sha256()
+    unit = ShapePrior(prior.mean, prior.modes, prior.sdev, prior.limit)
+    assert unit.size_factor == 1.0 and unit.sha256() != prior.sha256()
+    z = dict(np.load(unit.save(tmp_path / "unit.npz")))
+    del z["size_factor"]
+    np.savez(tmp_path / "old.npz", **z)
+    old = ShapePrior.load(tmp_path / "old.npz")
+    assert old.size_factor == 1.0 and old.sha256() == unit.sha256()
+    with pytest.raises(InputError, match="size factor"):
+        ShapePrior(prior.mean, prior.modes, prior.sdev, size_factor=0.0)
+
+
+def test_engine_template_prior_mean(blob_case, tmp_path):
+    src, tgt, others = blob_case
+    source = SourceModel(src.image, src.vertices, src.faces)
+    prior = build_prior(source.vertices, source.faces, [(o.vertices, o.faces) for o in others])
+    p = EngineParams(clusters=20, radius_mm=5.0, template="prior_mean")
+    with pytest.raises(InputError, match="needs a shape prior"):
+        SegmentationModel(source, tgt.image, p)
+    with pytest.raises(InputError, match="template"):
+        EngineParams(template="mean")
+    sp = SourceModel(src.image, src.vertices, src.faces, prior=prior)
+    m = SegmentationModel(sp, tgt.image, p)
+    # the training blobs are longer along x than the source (11-13 mm against 10): so is the start
+    assert np.array_equal(m.vertices, prior.template()) and np.array_equal(m.reference, prior.template())
+    ext = lambda v: np.ptp(v[:, 0])  # noqa: E731
+    assert ext(m.vertices) > 1.05 * ext(src.vertices)
+    # the source image's own profiles are still sampled at the source's surface
+    plain = SegmentationModel(sp, tgt.image, EngineParams(clusters=20, radius_mm=5.0))
+    assert all(np.array_equal(a, b) for a, b in zip(m._reference_profiles(), plain._reference_profiles()))
+    # "source" hashes as before the field existed; the template cannot change on a built model
+    assert plain.state_sha256() == SegmentationModel(SourceModel(src.image, src.vertices, src.faces), tgt.image,
+                                                     EngineParams(clusters=20, radius_mm=5.0)).state_sha256()
+    h = m.state_sha256()
+    with pytest.raises(CommandError, match="template"):
+        m.set_params(template="source")
+    assert m.state_sha256() == h and m.params.template == "prior_mean"
+    # the mutual-information prealignment looks at the source's own tongue in its image: the same
+    # transform whichever shape the model starts from, applied to that shape
+    mats = [np.array(mm.apply("prealign", method="rigid")) for mm in (plain, m)]
+    assert np.array_equal(mats[0], mats[1])
+    rot, t = mats[1].reshape(3, 4)[:, :3], mats[1].reshape(3, 4)[:, 3]
+    assert np.allclose(m.vertices, prior.template() @ rot.T + t)
+    # a session made with the template replays bit for bit
+    m.set_mode("deform")
+    m.run(10)
+    prior.save(tmp_path / "t.prior.npz")
+    m._inputs_desc["prior"] = {"path": "t.prior.npz"}
+    m.save_session(tmp_path / "t.json")
+    got = replay(tmp_path / "t.json", inputs={"source_image": src.image, "source_surface": (src.vertices, src.faces),
+                                              "target": tgt.image})
+    assert np.array_equal(got.vertices, m.vertices)
+
+
+def test_prior_fit_weights_evidence_or_uniform(blob_case):
+    src, tgt, others = blob_case
+    source = SourceModel(src.image, src.vertices, src.faces)
+    prior = build_prior(source.vertices, source.faces, [(o.vertices, o.faces) for o in others])
+    sp = SourceModel(src.image, src.vertices, src.faces, prior=prior)
+    n = sp.vertices.shape[0]
+    rng = np.random.default_rng(5)
+    y = sp.vertices + rng.normal(scale=0.5, size=(n, 3))
+    y[sp.vertices[:, 0] > 0] += np.array([1.5, 0.0, 0.0])  # one half pulled out: the weighting matters
+    goals = sp.vertices.copy()
+    ev = np.where(sp.vertices[:, 0] > 0, 0.9, 0.0)  # image evidence where it was pulled out only
+    scores = np.stack([ev - 0.1, ev, np.full(n, np.nan)], axis=1)  # best score per vertex = ev
+    got = {}
+    for fit in ("evidence", "uniform"):
+        m = SegmentationModel(sp, tgt.image, EngineParams(clusters=20, radius_mm=5.0, prior_fit=fit))
+        got[fit] = m._prior_goals(goals, y, scores, None, 0.5)
+        w = np.ones(n) if fit == "uniform" else 0.2 + ev
+        want = goals + (0.5 * (1.0 - ev))[:, None] * (prior.fit(y, w) - goals)
+        assert np.allclose(got[fit], want, atol=1e-9)
+    assert np.abs(got["evidence"] - got["uniform"]).max() > 0.1
+    with pytest.raises(InputError, match="prior_fit"):
+        EngineParams(prior_fit="robust")

@@ -179,8 +179,8 @@ class SegmentationModel(CommandModel):
         self.params = params or EngineParams()
         self._inputs_desc = dict(inputs or source.origin or {})
         self._target_sha = volume_sha256(target)
-        self._rest = source.vertices.copy()
         self._faces = source.faces.copy()
+        self._rest = self._template(source, self.params)
         self._incidence = pr.vertex_face_matrix(self._rest.shape[0], self._faces)
         self._x = self._rest.copy()
         self._xr = self._rest.copy()
@@ -198,6 +198,16 @@ class SegmentationModel(CommandModel):
         self._init_commands()
         self._check_params(self.params)
         self._initial_params = self.params
+
+    @staticmethod
+    def _template(source: SourceModel, p: EngineParams) -> FloatArray:
+        """(n, 3) mm: the shape the model starts from and the shape-matching reference (``p.template``)."""
+        if p.template == "prior_mean":
+            if source.prior is None:
+                raise InputError("template 'prior_mean' needs a shape prior (workbench shape-prior ...); use "
+                                 "template 'source'", "template")
+            return source.prior.template()
+        return source.vertices.copy()
 
     # --- read-only views ----------------------------------------------------------------------------------
     @property
@@ -277,9 +287,11 @@ class SegmentationModel(CommandModel):
             r = (model.profiles, model.valid)
             self._refcache[key] = r
         elif r is None:
-            nrm = pr.vertex_normals(self._rest, self._faces, self._incidence)
+            # the source image's profiles at its own expert surface, whatever the template
+            sv = self.source.vertices
+            nrm = pr.vertex_normals(sv, self._faces, self._incidence)
             off = pr.profile_offsets(p.profile_length, self._spacing())
-            prof, valid = pr.sample_profiles(self._feature("source"), self._rest, nrm, off)
+            prof, valid = pr.sample_profiles(self._feature("source"), sv, nrm, off)
             r = (prof, np.asarray(valid.all(axis=1)))
             self._refcache[key] = r
         return r
@@ -501,7 +513,8 @@ class SegmentationModel(CommandModel):
 
         The evidence e_i in [0, 1] of vertex i is its best similarity score (clipped; none = 0). The prior
         (pose + bounded modes) is fitted to the pulled positions ``y`` (n, 3) with the weights
-        (PRIOR_EVIDENCE_FLOOR + e_i) x the vertex weights (clicks count as in the cluster fits), and vertex
+        (PRIOR_EVIDENCE_FLOOR + e_i) x the vertex weights (clicks count as in the cluster fits; with
+        ``prior_fit="uniform"`` the vertex weights alone), and vertex
         i's goal moves a fraction blend x (1 - e_i) toward that fit: visible boundary follows the image,
         invisible boundary the statistics of the training shapes.
         """
@@ -512,7 +525,8 @@ class SegmentationModel(CommandModel):
             ev = np.clip(finite.max(axis=1), 0.0, 1.0)
         else:
             ev = np.zeros(n)
-        w = (PRIOR_EVIDENCE_FLOOR + ev) * (1.0 if weights is None else weights)
+        w = (1.0 if self.params.prior_fit == "uniform" else PRIOR_EVIDENCE_FLOOR + ev) * (
+            np.ones(n) if weights is None else weights)
         g_prior = self.source.prior.fit(y, w)
         wb = blend * (1.0 - ev)
         return (1.0 - wb[:, None]) * goals + wb[:, None] * g_prior  # type: ignore[no-any-return]
@@ -570,8 +584,9 @@ class SegmentationModel(CommandModel):
         for late in ("spring_brush_mm", "spring_hysteresis_mm", "prior_blend"):  # added later: at 0, sessions made before it hash as they did
             if late in params and params[late] == 0:
                 del params[late]
-        if params.get("appearance") == "source":
-            del params["appearance"]
+        for late, default in (("appearance", "source"), ("template", "source"), ("prior_fit", "evidence")):
+            if params.get(late) == default:
+                del params[late]
         cfg = json.dumps({
             "mode": self._mode, "params": params,
             "springs": [s.to_dict() for s in self.springs], "next": self._next_spring_id,
@@ -594,7 +609,7 @@ class SegmentationModel(CommandModel):
     def _session_setup(self) -> dict[str, Any]:
         return {"params": self._initial_params.to_dict(),
                 "n_vertices": self.source.n_vertices,
-                "source_vertices_sha256": array_sha256(self._rest, self._faces)}
+                "source_vertices_sha256": array_sha256(self.source.vertices, self._faces)}
 
     # --- command handlers -----------------------------------------------------------------------------------
     def _check_point(self, point: Any, what: str) -> np.ndarray:
@@ -613,6 +628,9 @@ class SegmentationModel(CommandModel):
 
     def _cmd_set_params(self, **values: Any) -> None:
         new = self.params.updated(**values)
+        if new.template != self.params.template:
+            raise CommandError(f"the template ({self.params.template!r}) is chosen when the model is built; "
+                               "build a new model to start from another shape")
         self._check_params(new)
         self.params = new
         if self._mode == "deform":
@@ -665,7 +683,8 @@ class SegmentationModel(CommandModel):
         from workbench.segmentation.prealign import rigid_prealign, translation_prealign
 
         if method in ("rigid", "similarity"):
-            m = rigid_prealign(self.source.image, self._rest, self._faces, self.target,
+            # the metric's mask lies around the source's own tongue in its image, whatever the template
+            m = rigid_prealign(self.source.image, self.source.vertices, self._faces, self.target,
                                scaling=method == "similarity")
             rot, t = m[:3, :3], m[:3, 3]
             self._x = self._rest @ rot.T + t

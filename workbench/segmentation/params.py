@@ -15,6 +15,10 @@ from workbench.errors import InputError
 FEATURES = ("gradient_magnitude", "directional", "intensity")
 #: where the reference profiles come from (see ``EngineParams.appearance``)
 APPEARANCES = ("source", "model")
+#: shapes a model can start from (EngineParams.template)
+TEMPLATES = ("source", "prior_mean")
+#: how the shape prior is fitted to the pulled positions (EngineParams.prior_fit)
+PRIOR_FITS = ("evidence", "uniform")
 
 
 @dataclass(frozen=True)
@@ -66,6 +70,13 @@ class EngineParams:
     appearance: the reference profiles the target's are matched with: "source" (the source image's, the
         thesis) or "model" (the mean over the shape prior's training subjects,
         :mod:`~workbench.segmentation.appearance`; needs a prior built with training images).
+    template: the shape the model starts from and the shape-matching reference: "source" (the source's
+        expert surface, the thesis) or "prior_mean" (the shape prior's mean at its training shapes'
+        typical size, :meth:`~workbench.segmentation.shape_prior.ShapePrior.template`; needs a prior).
+        Fixed when the model is built.
+    prior_fit: how the shape prior is fitted to the pulled positions each iteration: "evidence" (each vertex
+        weighted by 0.2 + its image evidence) or "uniform" (every vertex alike); clicks weigh as in the
+        cluster fits either way.
     """
 
     clusters: int = 300
@@ -97,6 +108,8 @@ class EngineParams:
     region_min_score: float = 0.1
     region_outward_gain: float = 0.6
     appearance: str = "source"
+    template: str = "source"
+    prior_fit: str = "evidence"
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> InputError:
@@ -173,6 +186,10 @@ class EngineParams:
             raise bad("region_outward_gain", "must be >= 0")
         if self.appearance not in APPEARANCES:
             raise bad("appearance", f"must be one of {', '.join(APPEARANCES)}")
+        if self.template not in TEMPLATES:
+            raise bad("template", f"must be one of {', '.join(TEMPLATES)}")
+        if self.prior_fit not in PRIOR_FITS:
+            raise bad("prior_fit", f"must be one of {', '.join(PRIOR_FITS)}")
         if self.init_transform not in ("rigid", "similarity"):
             raise bad("init_transform", "must be 'rigid' or 'similarity'")
         if self.max_iterations < 1:

@@ -34,7 +34,7 @@ PROTOCOL_ENGINE: dict[str, Any] = {
     "init_transform": "similarity", "clusters": 150, "similarity": "region", "profile_length": 20,
     "alpha_e": 0.5, "global_blend": 0.0, "min_gain": 0.05,
     "spring_stiffness": 1.0, "spring_weight": 100.0, "spring_brush_mm": 20.0, "spring_hysteresis_mm": 1.0,
-    "prior_blend": 0.5, "appearance": "model",
+    "prior_blend": 0.5, "appearance": "model", "template": "prior_mean", "prior_fit": "uniform",
 }
 #: how the protocol's runs are prealigned before the initialisation mode (see ``prealign`` in the engine)
 PROTOCOL_PREALIGN = "similarity"
@@ -63,7 +63,7 @@ def protocol_params(prior: bool = True) -> Any:
 
     values = dict(PROTOCOL_ENGINE)
     if not prior:
-        values.update(prior_blend=0.0, appearance="source")
+        values.update(prior_blend=0.0, appearance="source", template="source")
     return EngineParams.from_dict(values)
 
 
@@ -125,6 +125,8 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
     values = {**PROTOCOL_ENGINE, **params.get("engine", {})}
     if not params.get("training_images") and "appearance" not in params.get("engine", {}):
         values["appearance"] = "source"  # no training images, no appearance model
+    if not params.get("training") and "template" not in params.get("engine", {}):
+        values["template"] = "source"  # no training shapes, no prior to start from
     engine = EngineParams.from_dict(values)
     origin = {"source_image": {"path": str(src["image"])}, "source_surface": {"path": str(src["surface"])},
               "target": {"path": str(tgt["image"])}}
@@ -229,7 +231,8 @@ def _cached_prior(source: Any, training: list[tuple[np.ndarray, np.ndarray]], pa
             model = AppearanceModel(z["profiles"], z["valid"], settings["feature"], settings["blur_sigma_mm"],
                                     settings["length"], settings["spacing_mm"], int(z["subjects"]))
         prior = build_prior(source.vertices, source.faces, training, cache_dir=cache)
-        return ShapePrior(prior.mean, prior.modes, prior.sdev, prior.limit, prior.source_sha256, model)
+        return ShapePrior(prior.mean, prior.modes, prior.sdev, prior.limit, prior.source_sha256, model,
+                          prior.size_factor)
     prior = build_prior(source.vertices, source.faces, training, cache_dir=cache,
                         images=[read_volume(p) for p in images], source_image=source.image, appearance=settings)
     if path is not None and prior.appearance is not None:

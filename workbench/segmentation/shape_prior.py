@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +36,11 @@ from workbench.types import FloatArray, IntArray, StrPath
 
 #: Format tag of saved priors (``.npz``).
 PRIOR_FORMAT = "workbench-shape-prior-1"
+
+
+def _centroid_size(x: FloatArray) -> float:
+    """RMS distance (mm) of the points x (n, 3) from their centroid."""
+    return float(np.sqrt(((x - x.mean(axis=0)) ** 2).sum(axis=1).mean()))
 
 
 def similarity_fit(moving: FloatArray, fixed: FloatArray, weights: FloatArray | None = None
@@ -62,6 +68,9 @@ class ShapePrior:
     ``source_sha256``: checksum of the (remeshed) source mesh the shapes correspond to ("" = unchecked).
     ``appearance``: optional mean image profiles of the training subjects at the same vertices
     (:mod:`~workbench.segmentation.appearance`), used by the engine with ``appearance="model"``.
+    ``size_factor``: the training shapes' typical size relative to the mean's (geometric mean of their
+    centroid sizes over the mean's centroid size; the Procrustes mean has the first shape's size), used by
+    :meth:`template`.
     """
 
     mean: FloatArray
@@ -70,6 +79,7 @@ class ShapePrior:
     limit: float = 2.5
     source_sha256: str = ""
     appearance: AppearanceModel | None = None
+    size_factor: float = 1.0
 
     def __post_init__(self) -> None:
         self.mean = np.asarray(self.mean, dtype=np.float64)
@@ -83,6 +93,9 @@ class ShapePrior:
             raise InputError(f"shape prior limit must be positive (got {self.limit})", "prior")
         if not (np.isfinite(self.mean).all() and np.isfinite(self.modes).all() and np.isfinite(self.sdev).all()):
             raise InputError("shape prior holds non-finite numbers", "prior")
+        self.size_factor = float(self.size_factor)
+        if not (math.isfinite(self.size_factor) and self.size_factor > 0):
+            raise InputError(f"shape prior size factor must be positive (got {self.size_factor})", "prior")
         if self.appearance is not None and self.appearance.profiles.shape[0] != self.mean.shape[0]:
             raise InputError(f"the prior's appearance model has {self.appearance.profiles.shape[0]} vertices, "
                              f"its shapes {self.mean.shape[0]}", "prior")
@@ -117,12 +130,14 @@ class ShapePrior:
             mean = new
             if done:
                 break
+        size = np.sqrt(((x - x.mean(axis=1, keepdims=True)) ** 2).sum(axis=2).mean(axis=1))  # (k,) mm
+        size_factor = float(np.exp(np.log(size).mean())) / _centroid_size(mean)
         dev = (aligned - mean).reshape(x.shape[0], -1)
         _, sv, vt = np.linalg.svd(dev, full_matrices=False)
         k = x.shape[0] - 1 if max_modes is None else min(int(max_modes), x.shape[0] - 1)
         sd = sv[:k] / np.sqrt(max(x.shape[0] - 1, 1))
         keep = sd > 1e-9 * max(float(sd.max(initial=0.0)), 1.0)
-        return cls(mean, vt[:k][keep], sd[keep], limit, source_sha256, appearance)
+        return cls(mean, vt[:k][keep], sd[keep], limit, source_sha256, appearance, size_factor)
 
     def coefficients(self, shape: FloatArray, weights: FloatArray | None = None) -> FloatArray:
         """Mode coefficients (k,) of ``shape`` (n, 3) already in the mean's frame (weighted least squares)."""
@@ -134,6 +149,12 @@ class ShapePrior:
         w3 = np.repeat(np.asarray(weights, dtype=np.float64), 3)
         pw = self.modes * w3[None, :]
         return np.linalg.solve(pw @ self.modes.T + 1e-9 * np.eye(self.modes.shape[0]), pw @ d)
+
+    def template(self) -> FloatArray:
+        """(n, 3) mm: the mean shape scaled about its centroid to the training shapes' typical size
+        (``size_factor``): the best guess of a new subject's shape before its image is seen."""
+        c = self.mean.mean(axis=0)
+        return c + self.size_factor * (self.mean - c)  # type: ignore[no-any-return]
 
     def shape(self, b: FloatArray) -> FloatArray:
         """(n, 3) mean + sum_j b_j mode_j."""
@@ -172,6 +193,8 @@ class ShapePrior:
             h.update(np.ascontiguousarray(ap.profiles, dtype="<f8").tobytes())
             h.update(np.ascontiguousarray(ap.valid, dtype=np.uint8).tobytes())
             h.update(json.dumps([*ap.settings(), ap.subjects]).encode())
+        if self.size_factor != 1.0:  # priors saved before it (factor 1) keep their checksums
+            h.update(np.array([self.size_factor], dtype="<f8").tobytes())
         return h.hexdigest()
 
     def save(self, path: StrPath) -> Path:
@@ -184,7 +207,8 @@ class ShapePrior:
                          "feature": ap.feature, "blur_sigma_mm": ap.blur_sigma_mm, "length": ap.length,
                          "spacing_mm": ap.spacing_mm, "subjects": ap.subjects}))}
         np.savez_compressed(p, format=np.array(PRIOR_FORMAT), mean=self.mean, modes=self.modes, sdev=self.sdev,
-                            limit=np.array(self.limit), source_sha256=np.array(self.source_sha256), **extra)
+                            limit=np.array(self.limit), source_sha256=np.array(self.source_sha256),
+                            size_factor=np.array(self.size_factor), **extra)
         return p if p.suffix == ".npz" else p.with_name(p.name + ".npz")
 
     @classmethod
@@ -200,7 +224,9 @@ class ShapePrior:
                     appearance = AppearanceModel(z["appearance_profiles"], z["appearance_valid"], str(meta["feature"]),
                                                  float(meta["blur_sigma_mm"]), int(meta["length"]),
                                                  float(meta["spacing_mm"]), int(meta["subjects"]))
-                return cls(z["mean"], z["modes"], z["sdev"], float(z["limit"]), str(z["source_sha256"]), appearance)
+                size_factor = float(z["size_factor"]) if "size_factor" in z else 1.0  # files saved before it
+                return cls(z["mean"], z["modes"], z["sdev"], float(z["limit"]), str(z["source_sha256"]), appearance,
+                           size_factor)
         except (OSError, ValueError, KeyError, EOFError, TypeError) as e:
             raise InputError(f"{path}: cannot read the shape prior ({e})", "prior") from e
 
