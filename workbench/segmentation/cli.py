@@ -158,7 +158,7 @@ def cmd_shape_prior(args: argparse.Namespace) -> int:
     out = prior.save(args.out)
     print(f"shape prior of {1 + len(training)} shapes on {v.shape[0]} vertices: {prior.modes.shape[0]} modes, "
           f"RMS vertex displacement of 1 SD per mode {', '.join(f'{s:.2f}' for s in prior.sdev / v.shape[0] ** 0.5)} "
-          f"mm; "
+          f"mm; training shapes' typical size {prior.size_factor:.3f} x the mean's (template prior_mean); "
           f"{time.perf_counter() - t0:.1f} s; wrote {out}")
     if prior.appearance is not None:
         ap = prior.appearance
