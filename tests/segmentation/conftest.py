@@ -16,3 +16,22 @@ def blob_case():
     others = [blob_subject((40, 40, 36), 1.0, ax, seed=2 + i)
               for i, ax in enumerate([(11.0, 8.0, 7.0), (12.0, 8.0, 7.0), (13.0, 8.0, 7.0)])]
     return src, tgt, others
+
+
+@pytest.fixture
+def replay_with_prior(tmp_path):
+    """A function (model, prior, src, target, name) -> (replayed model, session path): saves ``prior`` beside
+    the session as ``name.prior.npz``, records it as the session's prior, saves the session ``name.json``
+    and replays it headlessly from the source blob's image and surface and ``target``."""
+    from workbench.sessions.replay import replay
+
+    def run(model, prior, src, target, name="session"):
+        prior.save(tmp_path / f"{name}.prior.npz")
+        model._inputs_desc["prior"] = {"path": f"{name}.prior.npz"}
+        path = tmp_path / f"{name}.json"
+        model.save_session(path)
+        got = replay(path, inputs={"source_image": src.image, "source_surface": (src.vertices, src.faces),
+                                   "target": target})
+        return got, path
+
+    return run

@@ -14,7 +14,6 @@ from workbench.segmentation import profiles as pr
 from workbench.segmentation.appearance import AppearanceModel, unit_profiles
 from workbench.segmentation.geometry import fibonacci_sphere
 from workbench.segmentation.shape_prior import ShapePrior, build_prior
-from workbench.sessions.replay import replay
 
 CENTRE = np.array([24.0, 24.0, 24.0])
 
@@ -126,7 +125,7 @@ def test_prior_file_round_trip_keeps_the_appearance_and_old_checksums(tmp_path):
         AppearanceModel(np.zeros((n, 7)), np.ones(n, bool), "intensity", 0.0, 8, 1.0, 1)
 
 
-def test_engine_uses_the_model_profiles_and_refuses_bad_settings(blob_case, tmp_path):
+def test_engine_uses_the_model_profiles_and_refuses_bad_settings(blob_case, replay_with_prior):
     src, tgt, others = blob_case
     source = SourceModel(src.image, src.vertices, src.faces)
     prior = build_prior(source.vertices, source.faces, [(o.vertices, o.faces) for o in others],
@@ -155,9 +154,5 @@ def test_engine_uses_the_model_profiles_and_refuses_bad_settings(blob_case, tmp_
     m.run(15)
     assert m.history[-1]["matched_fraction"] > 0.3
     # a session with the model replays bit for bit from the prior file
-    prior.save(tmp_path / "s.prior.npz")
-    m._inputs_desc["prior"] = {"path": "s.prior.npz"}
-    m.save_session(tmp_path / "s.json")
-    got = replay(tmp_path / "s.json", inputs={"source_image": src.image, "source_surface": (src.vertices, src.faces),
-                                              "target": tgt.image})
+    got, _ = replay_with_prior(m, prior, src, tgt.image, "s")
     assert np.array_equal(got.vertices, m.vertices)

@@ -117,7 +117,7 @@ def test_prior_files_round_trip_and_bad_files(tmp_path, family):
         ShapePrior.build(family[3][:1])
 
 
-def test_engine_prior_blend_and_checks(blob_case, tmp_path):
+def test_engine_prior_blend_and_checks(blob_case, replay_with_prior):
     src, tgt, others = blob_case
     source = SourceModel(src.image, src.vertices, src.faces)
     prior = build_prior(source.vertices, source.faces, [(o.vertices, o.faces) for o in others])
@@ -158,12 +158,7 @@ def test_engine_prior_blend_and_checks(blob_case, tmp_path):
     assert ends["prior"] < 0.0 < ends["plain"] and ends["plain"] - ends["prior"] > 0.25
     m = m_prior
     # the session records the prior; replay needs it and checks it
-    prior.save(tmp_path / "session.prior.npz")
-    m._inputs_desc["prior"] = {"path": "session.prior.npz"}
-    path = tmp_path / "session.json"
-    m.save_session(path)
-    got = replay(path, inputs={"source_image": src.image, "source_surface": (src.vertices, src.faces),
-                               "target": blank})
+    got, path = replay_with_prior(m, prior, src, blank)
     assert np.array_equal(got.vertices, m.vertices)
     other = ShapePrior.build(np.array([source.vertices, prior.mean * 1.01]), source_sha256=prior.source_sha256)
     with pytest.raises(FormatError, match="prior"):
@@ -197,7 +192,7 @@ def test_size_factor_is_the_training_shapes_typical_size(family, tmp_path):
         ShapePrior(prior.mean, prior.modes, prior.sdev, size_factor=0.0)
 
 
-def test_engine_template_prior_mean(blob_case, tmp_path):
+def test_engine_template_prior_mean(blob_case, replay_with_prior):
     src, tgt, others = blob_case
     source = SourceModel(src.image, src.vertices, src.faces)
     prior = build_prior(source.vertices, source.faces, [(o.vertices, o.faces) for o in others])
@@ -231,11 +226,7 @@ def test_engine_template_prior_mean(blob_case, tmp_path):
     # a session made with the template replays bit for bit
     m.set_mode("deform")
     m.run(10)
-    prior.save(tmp_path / "t.prior.npz")
-    m._inputs_desc["prior"] = {"path": "t.prior.npz"}
-    m.save_session(tmp_path / "t.json")
-    got = replay(tmp_path / "t.json", inputs={"source_image": src.image, "source_surface": (src.vertices, src.faces),
-                                              "target": tgt.image})
+    got, _ = replay_with_prior(m, prior, src, tgt.image, "t")
     assert np.array_equal(got.vertices, m.vertices)
 
 
