@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
+import signal
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -249,3 +252,31 @@ def test_non_planar_openings_are_cut_to_clean_rings():
     assert closed.cap_area(GLOTTIS) == pytest.approx(area, rel=1e-9)
     assert closed.cap_area(MOUTH) == pytest.approx(area, rel=1e-9)
     assert closed.volume == pytest.approx(area * (zm[0] - zg[0]), rel=1e-9)
+
+
+def _sigpipe_ignored() -> bool:
+    with open("/proc/self/status") as f:
+        mask = next(int(line.split()[1], 16) for line in f if line.startswith("SigIgn:"))
+    return bool(mask & (1 << (signal.SIGPIPE - 1)))
+
+
+@needs_gmsh
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads the signal mask from /proc")
+@pytest.mark.parametrize("in_thread", [False, True])
+def test_meshing_keeps_sigpipe_ignored(in_thread):
+    """Gmsh's initialize() resets SIGPIPE to 'terminate'; after meshing, a write to a closed pipe must still
+    raise BrokenPipeError in this process instead of killing it."""
+    signal.signal(signal.SIGPIPE, signal.SIG_IGN)  # Python's start-up setting
+    closed = close_airway(straight_airway(0.05, 3e-4, n_rings=10))
+    if in_thread:
+        t = threading.Thread(target=mesh_air_volume, args=(closed, 0.006))
+        t.start()
+        t.join()
+    else:
+        mesh_air_volume(closed, 0.006)
+    assert _sigpipe_ignored()
+    r, w = os.pipe()
+    os.close(r)
+    with pytest.raises(BrokenPipeError):
+        os.write(w, b"x")
+    os.close(w)

@@ -23,8 +23,11 @@ lengths in metres.
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import math
+import signal
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -507,12 +510,33 @@ def mesh_air_volume(closed: ClosedAirway, h: float, *, angle_deg: float = 40.0, 
     return _label_boundary(nodes, tets, closed)
 
 
+def _restore_sigpipe() -> None:
+    """Put back Python's SIGPIPE disposition after ``gmsh.initialize()``.
+
+    Gmsh's initialisation resets SIGPIPE to the default action (terminate the process). Python ignores
+    SIGPIPE so that a write to a closed socket or pipe raises :class:`BrokenPipeError`; without this, the
+    first such write after meshing (a browser tab closed, a client gone) would kill the whole process.
+    """
+    wanted = signal.getsignal(signal.SIGPIPE)  # Python's own record, untouched by Gmsh's C code
+    if wanted is None:  # installed outside Python: nothing to go back to
+        return
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGPIPE, wanted)
+        return
+    if wanted == signal.SIG_IGN:  # signal.signal works only on the main thread; the C call does not
+        libc = ctypes.CDLL(None)
+        libc.signal.restype = ctypes.c_void_p
+        libc.signal.argtypes = [ctypes.c_int, ctypes.c_void_p]
+        libc.signal(int(signal.SIGPIPE), 1)  # 1 == SIG_IGN in C
+
+
 def _gmsh_tets(gmsh, closed: ClosedAirway, h: float, angle_deg: float, remesh: bool, optimize: bool,
                threads: int, algorithm: int) -> tuple[np.ndarray, np.ndarray]:
     """Nodes (n, 3) and tets (m, 4) (Gmsh's orientation, positive for valid elements) of one Gmsh run."""
     own = not gmsh.isInitialized()
     if own:
         gmsh.initialize(interruptible=False)
+        _restore_sigpipe()
     try:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.option.setNumber("General.NumThreads", threads)
