@@ -317,7 +317,7 @@ def test_autosave_log_replays_to_the_last_command(app):
 
 @pytest.fixture(scope="module")
 def blob_cohort(tmp_path_factory):
-    """A three-subject cohort of blobs (one group) as files with a cohort.json."""
+    """A cohort of blobs as files with a cohort.json: three "female" subjects and a larger "male" one."""
     import json
 
     from workbench.imaging.io import write_surface, write_volume
@@ -325,15 +325,15 @@ def blob_cohort(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("cohort")
     subjects = []
-    for i, axes in enumerate([(12.0, 9.0, 8.0), (13.0, 9.0, 7.5), (11.0, 9.5, 8.0)]):
-        sid = f"F0{i + 1}"
+    for i, axes in enumerate([(12.0, 9.0, 8.0), (13.0, 9.0, 7.5), (11.0, 9.5, 8.0), (15.0, 11.0, 10.0)]):
+        sid = f"F0{i + 1}" if i < 3 else "M01"
         (d / sid).mkdir()
         s = blob_subject((48, 48, 40), 1.0, axes, seed=i)
         write_volume(s.image, d / sid / "image.nii.gz")
         write_volume(s.labels, d / sid / "labels.nii.gz")
         write_surface(s.vertices, s.faces, d / sid / "tongue.ply")
         (d / sid / "subject.json").write_text("{}")
-        subjects.append({"id": sid, "group": "female", "image": f"{sid}/image.nii.gz",
+        subjects.append({"id": sid, "group": "female" if sid[0] == "F" else "male", "image": f"{sid}/image.nii.gz",
                          "labels": f"{sid}/labels.nii.gz", "surface": f"{sid}/tongue.ply",
                          "description": f"{sid}/subject.json"})
     (d / "cohort.json").write_text(json.dumps({"format": "workbench.cohort", "version": 1, "seed": 0,
@@ -352,8 +352,16 @@ def test_load_example_with_a_shape_prior_from_the_other_subjects(blob_cohort, tm
         app.load_example("F03", "F01", prior=True)
         model = app.state.model
         prior = model.source.prior
-        # source + the one subject that is neither source nor target: 2 shapes, 1 mode
-        assert prior is not None and prior.modes.shape[0] == 1
+        # source + the two subjects (both groups) that are neither source nor target: 3 shapes, 2 modes;
+        # the template sized by the source's group (F01 and F02, not the larger M01)
+        assert prior is not None and prior.modes.shape[0] == 2
+        from workbench.imaging.io import read_surface
+        from workbench.segmentation.shape_prior import build_prior
+        others = [read_surface(blob_cohort / sid / "tongue.ply") for sid in ("F02", "M01")]
+        grouped = build_prior(model.source.vertices, model.source.faces, others, size_from=[True, False])
+        everyone = build_prior(model.source.vertices, model.source.faces, others)
+        assert prior.size_factor == pytest.approx(grouped.size_factor, rel=1e-12)
+        assert everyone.size_factor > 1.05 * grouped.size_factor
         assert model.params.prior_blend == PRIOR_BLEND_DEFAULT
         # the protocol's measured settings, not the thesis defaults
         from workbench.segmentation.protocol import PROTOCOL_ENGINE
@@ -363,7 +371,7 @@ def test_load_example_with_a_shape_prior_from_the_other_subjects(blob_cohort, tm
         assert "prior_blend" in app.param_inputs
         # and an appearance model: the mean profiles of the source's and that subject's images
         assert model.params.appearance == "model" and prior.appearance is not None
-        assert prior.appearance.subjects == 2 and prior.appearance.length == model.params.profile_length
+        assert prior.appearance.subjects == 3 and prior.appearance.length == model.params.profile_length
         saved = list((tmp_path / "priors").glob("prior-*.npz"))
         assert len(saved) == 1
         model.apply("set_mode", mode="deform")

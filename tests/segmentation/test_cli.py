@@ -141,6 +141,17 @@ def test_shape_prior_command_and_segment_with_it(files, capsys, tmp_path):
                  "--target", str(d / "tgt.nii.gz"), "--out", str(tmp_path / "bad"), "--n-vertices", "500",
                  "--prior", str(prior_path), "--prior-blend", "0.3"]) == 2
     assert "shape prior" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+    # --size-from: the template's size from the source and the chosen surfaces only (the modes are the same)
+    sized = tmp_path / "sized.npz"
+    assert main(["shape-prior", "--source-surface", str(d / "src.ply"), "--surfaces", *others,
+                 "--n-vertices", "642", "--size-from", others[1], "--out", str(sized)]) == 0
+    capsys.readouterr()
+    part = ShapePrior.load(sized)
+    assert np.allclose(part.mean, prior.mean) and np.allclose(part.modes, prior.modes)
+    assert part.size_factor != pytest.approx(prior.size_factor, rel=1e-3)
+    assert main(["shape-prior", "--source-surface", str(d / "src.ply"), "--surfaces", *others,
+                 "--n-vertices", "642", "--size-from", str(d / "tgt.ply"), "--out", str(tmp_path / "no.npz")]) == 2
+    assert "is not one of the --surfaces" in capsys.readouterr().err and not (tmp_path / "no.npz").exists()
 
 
 def test_shape_prior_with_images_gives_an_appearance_model_the_segment_command_uses(files, capsys, tmp_path):

@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
+from workbench.errors import InputError
 from workbench.segmentation import protocol as P
 
 
@@ -33,17 +35,30 @@ def test_plan_pairs_every_member_with_every_other_within_groups(tmp_path):
     sweep = [t for t in tasks if t["tag"].startswith("sweep:")]
     assert len(sweep) == sum(len(v) for v in P.SWEEPS.values()) * 2
     assert all(t["budget"] == 0 for t in sweep)
-    # each run's shape prior: the group's other members, never the target (nor the source: it joins itself)
+    # each run's shape prior (default scope "cohort"): every other subject of both groups, never the target
+    # (nor the source: it joins by itself); the template's size from the group's other members
+    everyone = {f"{g}{i:02d}" for g in "MF" for i in (1, 2, 3)}
     for t in main + sweep:
-        ids = {p.split("/")[-2] for p in t["training"]}
-        assert ids == {f"{t['target']['id'][0]}{i:02d}" for i in (1, 2, 3)} - {t["source"]["id"], t["target"]["id"]}
-    # the appearance model's images are the same members' images
+        pair = {t["source"]["id"], t["target"]["id"]}
+        assert {p.split("/")[-2] for p in t["training"]} == everyone - pair
+        group = {f"{t['target']['id'][0]}{i:02d}" for i in (1, 2, 3)} - pair
+        assert {p.split("/")[-2] for p in t["size_training"]} == group
+        assert set(t["size_training"]) <= set(t["training"])
+    # the appearance model's images are the same subjects' images
     for t in main:
         assert [p.split("/")[-2] for p in t["training_images"]] == [p.split("/")[-2] for p in t["training"]]
         assert all(p.endswith("image.nii.gz") for p in t["training_images"])
+    # scope "group": the group's other members only, every one of them sizing the template
+    for t in P.plan(tmp_path, sweep=False, prior_scope="group"):
+        ids = {p.split("/")[-2] for p in t["training"]}
+        assert ids == {f"{t['target']['id'][0]}{i:02d}" for i in (1, 2, 3)} - {t["source"]["id"], t["target"]["id"]}
+        assert "size_training" not in t
+    with pytest.raises(InputError, match="prior scope"):
+        P.plan(tmp_path, sweep=False, prior_scope="everyone")
     assert all(not t["training"] and not t["training_images"] for t in P.plan(tmp_path, sweep=False, prior=False))
     assert P.task_key(main[0]) != P.task_key({**main[0], "training": []})
     assert P.task_key(main[0]) != P.task_key({**main[0], "training_images": []})
+    assert P.task_key(main[0]) != P.task_key({**main[0], "size_training": main[0]["training"]})
 
 
 def test_resume_keys_change_with_the_oracle_only_for_runs_that_click(tmp_path, monkeypatch):

@@ -190,6 +190,35 @@ def test_size_factor_is_the_training_shapes_typical_size(family, tmp_path):
     assert old.size_factor == 1.0 and old.sha256() == unit.sha256()
     with pytest.raises(InputError, match="size factor"):
         ShapePrior(prior.mean, prior.modes, prior.sdev, size_factor=0.0)
+    # the size from a subset (say the new subject's own group): the geometric mean of those scales only
+    sub = np.array([True, False, True, False])
+    part = ShapePrior.build(shapes, size_from=sub)
+    assert part.size_factor == pytest.approx(float(np.sqrt(1.0 * 0.8)), rel=1e-6)
+    assert np.allclose(part.mean, prior.mean) and np.allclose(part.sdev, prior.sdev)  # the modes are unchanged
+    for bad in (np.zeros(4, bool), np.ones(3, bool)):
+        with pytest.raises(InputError, match="size_from"):
+            ShapePrior.build(shapes, size_from=bad)
+
+
+def test_build_prior_size_from_counts_the_source(blob_case):
+    src = blob_case[0]
+    c = src.vertices.mean(axis=0)
+    scales = (1.25, 0.8, 1.5)
+    scaled = [(c + k * (src.vertices - c), src.faces) for k in scales]
+    whole = build_prior(src.vertices, src.faces, scaled)
+    part = build_prior(src.vertices, src.faces, scaled, size_from=[False, False, True])
+    # shapes: the source (1.0, always counted), then the scaled copies; by the scales alone (the
+    # correspondences put the points a little differently on each copy) ...
+    assert whole.size_factor == pytest.approx((1.0 * 1.25 * 0.8 * 1.5) ** 0.25, rel=2e-2)
+    assert part.size_factor == pytest.approx((1.0 * 1.5) ** 0.5, rel=2e-2)  # 1.5 ** 1 if the source were left out
+    # ... and exactly, from the corresponded shapes' centroid sizes over the Procrustes mean's
+    def size(x):
+        return float(np.sqrt(((x - x.mean(axis=0)) ** 2).sum(axis=1).mean()))
+    last = correspond(src.vertices, src.faces, *scaled[2])
+    assert part.size_factor == pytest.approx(np.sqrt(size(src.vertices) * size(last)) / size(part.mean), rel=1e-9)
+    assert np.allclose(part.mean, whole.mean) and np.allclose(part.modes, whole.modes)
+    with pytest.raises(InputError, match="size_from has 2 entries for 3"):
+        build_prior(src.vertices, src.faces, scaled, size_from=[True, False])
 
 
 def test_engine_template_prior_mean(blob_case, replay_with_prior):

@@ -225,13 +225,15 @@ def _stem(name: str) -> str:
 
 
 def attach_cohort_prior(source: Any, examples: list[Example], exclude: set[str], cache_dir: StrPath,
-                        appearance: dict[str, Any] | None = None) -> int:
+                        appearance: dict[str, Any] | None = None, size_group: str | None = None) -> int:
     """Gives ``source`` (a ``SourceModel``) a statistical shape prior built from the surfaces of the cohort
     ``examples`` whose ids are not in ``exclude`` (the target's and the source's own). The prior is saved
     under ``cache_dir`` (correspondences are kept there too) and recorded in the source's origin, so
     sessions replay with it. With ``appearance`` (profile settings: feature, blur_sigma_mm, length,
     spacing_mm) it also holds the mean profiles of those subjects' images and the source's
-    (:mod:`~workbench.segmentation.appearance`). Returns the number of shapes (0 = too few subjects, no prior)."""
+    (:mod:`~workbench.segmentation.appearance`). ``size_group``: the template takes the typical size of
+    the source and that group's subjects only (the evaluation protocol's "cohort" scope). Returns the
+    number of shapes (0 = too few subjects, no prior)."""
     from workbench.imaging.io import read_surface, read_volume
     from workbench.segmentation.shape_prior import build_prior
 
@@ -243,8 +245,9 @@ def attach_cohort_prior(source: Any, examples: list[Example], exclude: set[str],
         v, f = read_surface(e.surface)  # type: ignore[arg-type]
         surfaces.append((np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)))
     images = [read_volume(e.image) for e in train] if appearance is not None else None
+    size_from = None if size_group is None else [e.group == size_group for e in train]
     prior = build_prior(source.vertices, source.faces, surfaces, cache_dir=Path(cache_dir) / "correspondences",
-                        images=images, source_image=source.image if images is not None else None,
+                        size_from=size_from, images=images, source_image=source.image if images is not None else None,
                         appearance=appearance)
     source.check_prior(prior)
     path = prior.save(Path(cache_dir) / f"prior-{prior.sha256()[:16]}.npz")

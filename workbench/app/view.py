@@ -450,9 +450,10 @@ class WorkbenchApp:
     def load_example(self, target_id: str, source_id: str, build: bool = True, prior: bool = False) -> None:
         """Load a cohort subject as the target (with its ground truth) and another as the source.
 
-        prior: give the source a statistical shape prior and an appearance model from the other subjects of
-        its group (never the target) and build the model with :func:`cohort_prior_params` (the protocol's
-        settings, ``prior_blend`` = PRIOR_BLEND_DEFAULT, ``appearance="model"``).
+        prior: give the source a statistical shape prior and an appearance model from the cohort's other
+        subjects (never the target), the template sized by the source's group, as the evaluation protocol
+        does, and build the model with :func:`cohort_prior_params` (the protocol's settings,
+        ``prior_blend`` = PRIOR_BLEND_DEFAULT, ``appearance="model"``).
         """
         if target_id == source_id:
             raise WorkbenchError("choose a source model from another subject than the target")
@@ -461,18 +462,18 @@ class WorkbenchApp:
         source = loading.source_from_example(s)
         shapes = 0
         if prior:
-            group = [e for e in self.examples if e.group == s.group]
             from workbench.segmentation.appearance import profile_settings
 
             settings = profile_settings(cohort_prior_params(), float(np.min(volume.spacing)))
-            shapes = loading.attach_cohort_prior(source, group, {t.id, s.id}, self.work_dir / "priors", settings)
+            shapes = loading.attach_cohort_prior(source, self.examples, {t.id, s.id}, self.work_dir / "priors",
+                                                 settings, size_group=s.group)
         self.state.set_target(volume, name=t.id, truth=truth, origin={"path": str(t.image)})
         self.state.set_source(source, name=s.id)
         if build:
             self.state.build_model(cohort_prior_params() if shapes else None)
         if prior:
-            self.notify(None, "Shape prior", f"{shapes} shapes of the {s.group} group (target left out)"
-                        if shapes else "no other subjects in this group: no prior")
+            self.notify(None, "Shape prior", f"{shapes} shapes of the cohort (target left out), sized as the "
+                        f"{s.group} group" if shapes else "no other subjects in the cohort: no prior")
 
     def load_target_path(self, path: str) -> None:
         """Load the target image from a file or DICOM folder (sessions refer to that path)."""

@@ -151,8 +151,16 @@ def cmd_shape_prior(args: argparse.Namespace) -> int:
         from workbench.errors import InputError
 
         raise InputError("--source-image joins the appearance model, which needs --images", "source-image")
+    size_from = None
+    if args.size_from is not None:
+        from workbench.errors import InputError
+
+        unknown = [p for p in args.size_from if p not in args.surfaces]
+        if unknown:
+            raise InputError(f"--size-from {unknown[0]} is not one of the --surfaces", "size-from")
+        size_from = [p in set(args.size_from) for p in args.surfaces]
     t0 = time.perf_counter()
-    prior = build_prior(v, f, training, max_modes=args.max_modes, limit=args.limit,
+    prior = build_prior(v, f, training, max_modes=args.max_modes, limit=args.limit, size_from=size_from,
                         progress=lambda i, n: print(f"  correspondence {i}/{n}", flush=True),
                         images=images, source_image=source_image, appearance=settings)
     out = prior.save(args.out)
@@ -180,7 +188,7 @@ def cmd_protocol(args: argparse.Namespace) -> int:
         res = run_protocol(args.cohort, args.out, workers=args.workers, quick=args.quick,
                            sweep=not args.no_sweep, budget=args.budget, figures_dir=args.figures,
                            sweep_pairs=args.sweep_pairs, curve=not args.no_curve, subjects=args.subjects,
-                           prior=not args.no_prior)
+                           prior=not args.no_prior, prior_scope=args.prior_scope)
     wall = res.get("wall_seconds")
     took = f" in {wall:.0f} s" if isinstance(wall, (int, float)) and wall == wall else ""
     print(f"{res['runs']} runs ({res['failed']} failed){took}; tables in {res['out']}")
@@ -227,6 +235,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--n-vertices", type=int, default=2502, help="remesh the source as `workbench segment` does")
     p.add_argument("--max-modes", type=int, default=None, help="keep at most this many modes [all]")
     p.add_argument("--limit", type=float, default=2.5, help="mode coefficients are bounded to +-limit SD [2.5]")
+    p.add_argument("--size-from", nargs="+", default=None,
+                   help="the --surfaces (with the source) whose typical size the template takes, e.g. the "
+                        "subject's own group when the modes come from several [all]")
     p.add_argument("--images", nargs="+", default=None,
                    help="the training subjects' images, one per --surfaces entry in the same order: adds an "
                         "appearance model (mean profiles; use it with the engine parameter appearance=model)")
@@ -256,8 +267,12 @@ def register(subparsers: Any) -> None:
                    help="only write tables and figures from --out's runs.jsonl (e.g. of an interrupted run)")
     q.add_argument("--no-curve", action="store_true", help="measure only before and after the clicks (faster)")
     q.add_argument("--no-prior", action="store_true",
-                   help="no statistical shape prior (by default each run's prior comes from its group's other "
-                        "members, never the target)")
+                   help="no statistical shape prior (by default each run's prior comes from the cohort's other "
+                        "subjects, never the target)")
+    q.add_argument("--prior-scope", choices=["cohort", "group"], default="cohort",
+                   help="whose expert surfaces and images train each run's prior and appearance model: every "
+                        "other subject of the cohort, with the template sized by the source's group (cohort), "
+                        "or the group's other members only (group) [cohort]")
     q.set_defaults(func=cmd_protocol)
 
 

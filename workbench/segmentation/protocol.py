@@ -102,6 +102,8 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
     "group", "engine": EngineParams fields, "n_vertices" (2502), "init_iterations",
     "deform_iterations", "iterations_per_click" (defaults: ``PROTOCOL_ITERATIONS``), "budget" (10), "cache_dir",
     "training" / "training_images" (the shape prior's surfaces and the appearance model's images, paths),
+    "size_training" (the subset of "training" whose sizes, with the source's, set the template's size;
+    default all),
     "session_out" (optional path of a session file to write), "tag" (free text)}.
     Returns the metrics before and after interaction, the clicks' Dice/MHD curve and timings.
     """
@@ -144,8 +146,11 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
         if engine.appearance == "model" and params.get("training_images"):
             images = list(params["training_images"])
             settings = profile_settings(engine, float(np.min(target_image.spacing)))
+        size_from = None
+        if params.get("size_training") is not None:
+            size_from = [p in set(params["size_training"]) for p in params["training"]]
         source.prior = _cached_prior(source, [_load_surface(p) for p in params["training"]], params, images,
-                                     settings)
+                                     settings, size_from)
         source.check_prior(source.prior)
         t_prior = time.perf_counter() - t_p
         if params.get("session_out"):
@@ -209,7 +214,8 @@ def _file_stamp(path: str) -> list[Any]:
 
 
 def _cached_prior(source: Any, training: list[tuple[np.ndarray, np.ndarray]], params: dict[str, Any],
-                  images: list[str] | None, settings: dict[str, Any] | None) -> Any:
+                  images: list[str] | None, settings: dict[str, Any] | None,
+                  size_from: list[bool] | None = None) -> Any:
     """The run's shape prior (correspondences cached in ``cache_dir``); with training ``images`` and
     profile ``settings`` also its appearance model, kept in ``cache_dir`` under a key of the source mesh's
     and image's checksums, the training images' files (path, size, modification time) and the settings
@@ -221,7 +227,7 @@ def _cached_prior(source: Any, training: list[tuple[np.ndarray, np.ndarray]], pa
 
     cache = params.get("cache_dir")
     if images is None or settings is None:
-        return build_prior(source.vertices, source.faces, training, cache_dir=cache)
+        return build_prior(source.vertices, source.faces, training, cache_dir=cache, size_from=size_from)
     key = hashlib.sha256(json.dumps([array_sha256(source.vertices, source.faces), source.image_sha256,
                                      [_file_stamp(p) for p in images], settings],
                                     sort_keys=True).encode()).hexdigest()[:24]
@@ -230,10 +236,10 @@ def _cached_prior(source: Any, training: list[tuple[np.ndarray, np.ndarray]], pa
         with np.load(path) as z:
             model = AppearanceModel(z["profiles"], z["valid"], settings["feature"], settings["blur_sigma_mm"],
                                     settings["length"], settings["spacing_mm"], int(z["subjects"]))
-        prior = build_prior(source.vertices, source.faces, training, cache_dir=cache)
+        prior = build_prior(source.vertices, source.faces, training, cache_dir=cache, size_from=size_from)
         return ShapePrior(prior.mean, prior.modes, prior.sdev, prior.limit, prior.source_sha256, model,
                           prior.size_factor)
-    prior = build_prior(source.vertices, source.faces, training, cache_dir=cache,
+    prior = build_prior(source.vertices, source.faces, training, cache_dir=cache, size_from=size_from,
                         images=[read_volume(p) for p in images], source_image=source.image, appearance=settings)
     if path is not None and prior.appearance is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -248,8 +254,25 @@ def _cached_prior(source: Any, training: list[tuple[np.ndarray, np.ndarray]], pa
 def _training(members: list[dict[str, Any]], source: dict[str, Any], target: dict[str, Any],
               what: str = "surface") -> list[str]:
     """Surfaces (or with ``what="image"`` their images) for a run's shape prior and appearance model: the
-    group's members except the source (which joins by itself) and the target (the run's unknown)."""
+    ``members`` except the source (which joins by itself) and the target (the run's unknown)."""
     return [m[what] for m in members if m["id"] not in (source["id"], target["id"])]
+
+
+PRIOR_SCOPES = ("cohort", "group")
+
+
+def _prior_fields(scope: str, everyone: list[dict[str, Any]], group: list[dict[str, Any]],
+                  source: dict[str, Any], target: dict[str, Any]) -> dict[str, Any]:
+    """A task's training sets. ``scope="group"``: the prior and the appearance model learn from the
+    group's other members. ``scope="cohort"``: from every other subject of the cohort (both groups),
+    with the template's size taken from the source's group (``size_training``): the groups differ in
+    size, not in the way their shapes vary. Never the target."""
+    pool = everyone if scope == "cohort" else group
+    fields: dict[str, Any] = {"training": _training(pool, source, target),
+                              "training_images": _training(pool, source, target, "image")}
+    if scope == "cohort":
+        fields["size_training"] = _training(group, source, target)
+    return fields
 
 
 def _entries(cohort_dir: StrPath) -> list[dict[str, Any]]:
@@ -261,13 +284,18 @@ def _entries(cohort_dir: StrPath) -> list[dict[str, Any]]:
 
 def plan(cohort_dir: StrPath, quick: bool = False, cache_dir: str | None = None,
          sweep: bool = True, budget: int = 10, sweep_pairs: int = 8, curve: bool = True,
-         subjects: int | None = None, prior: bool = True) -> list[dict[str, Any]]:
+         subjects: int | None = None, prior: bool = True, prior_scope: str = "cohort") -> list[dict[str, Any]]:
     """The protocol's runs: main (every within-group ordered pair, with oracle) and the sweep (a subset
     of pairs, automatic registration only, one parameter varied at a time).
 
-    prior: each run gets a statistical shape prior from the expert surfaces of its group's other
-    members (never the target's: leave-target-out), see :mod:`~workbench.segmentation.shape_prior`,
-    and an appearance model from their images (:mod:`~workbench.segmentation.appearance`)."""
+    prior: each run gets a statistical shape prior from the other subjects' expert surfaces (never the
+    target's: leave-target-out), see :mod:`~workbench.segmentation.shape_prior`, and an appearance
+    model from their images (:mod:`~workbench.segmentation.appearance`). prior_scope: "cohort" (every
+    other subject of the cohort; the template sized by the source's group) or "group" (the group's other
+    members only); see :func:`_prior_fields`."""
+    if prior_scope not in PRIOR_SCOPES:
+        raise InputError(f"prior scope must be one of {', '.join(PRIOR_SCOPES)} (got {prior_scope!r})",
+                         "prior_scope")
     entries = _entries(cohort_dir)
     groups: dict[str, list[dict[str, Any]]] = {}
     for e in entries:
@@ -276,6 +304,12 @@ def plan(cohort_dir: StrPath, quick: bool = False, cache_dir: str | None = None,
         subjects = min(subjects or 3, 3)
     if subjects:
         groups = {g: members[:subjects] for g, members in groups.items()}
+    everyone = [m for g in sorted(groups) for m in groups[g]]
+
+    def training(g: str, s: dict[str, Any], t: dict[str, Any]) -> dict[str, Any]:
+        if not prior:
+            return {"training": [], "training_images": []}
+        return _prior_fields(prior_scope, everyone, groups[g], s, t)
     tasks: list[dict[str, Any]] = []
     pairs: list[tuple[str, dict[str, Any], dict[str, Any]]] = []
     for g, members in sorted(groups.items()):
@@ -293,9 +327,7 @@ def plan(cohort_dir: StrPath, quick: bool = False, cache_dir: str | None = None,
             if i < len(by_group[g]):
                 _, s, t = by_group[g][i]
                 tasks.append({"tag": "main", "group": g, "source": s, "target": t, "budget": budget,
-                              "cache_dir": cache_dir, "curve": curve,
-                              "training": _training(groups[g], s, t) if prior else [],
-                              "training_images": _training(groups[g], s, t, "image") if prior else []})
+                              "cache_dir": cache_dir, "curve": curve, **training(g, s, t)})
     if sweep:
         k = 4 if quick else sweep_pairs
         sub = pairs[:: max(1, len(pairs) // k)][:k]
@@ -303,9 +335,7 @@ def plan(cohort_dir: StrPath, quick: bool = False, cache_dir: str | None = None,
             for value in values:
                 for g, s, t in sub:
                     tasks.append({"tag": f"sweep:{name}", "group": g, "source": s, "target": t, "budget": 0,
-                                  "engine": {name: value}, "cache_dir": cache_dir,
-                                  "training": _training(groups[g], s, t) if prior else [],
-                                  "training_images": _training(groups[g], s, t, "image") if prior else []})
+                                  "engine": {name: value}, "cache_dir": cache_dir, **training(g, s, t)})
     return tasks
 
 
@@ -335,6 +365,8 @@ def task_key(task: dict[str, Any]) -> str:
         key.append({"prior": sorted(task["training"])})
     if task.get("training_images"):
         key.append({"appearance": sorted(task["training_images"])})
+    if task.get("size_training") is not None:
+        key.append({"size": sorted(task["size_training"])})
     if task.get("budget"):
         from workbench.segmentation.oracle import ORACLE_VERSION
 
@@ -581,7 +613,8 @@ def replot(results_json: StrPath, figures_dir: StrPath) -> list[Path]:
 def run_protocol(cohort_dir: StrPath, out_dir: StrPath, workers: int | None = None, quick: bool = False,
                  sweep: bool = True, budget: int = 10, figures_dir: StrPath | None = None,
                  sweep_pairs: int = 8, curve: bool = True, subjects: int | None = None,
-                 progress: Callable[[int, int, float], None] | None = _progress, prior: bool = True) -> dict[str, Any]:
+                 progress: Callable[[int, int, float], None] | None = _progress, prior: bool = True,
+                 prior_scope: str = "cohort") -> dict[str, Any]:
     """Plans, runs and reports the protocol; writes runs.csv, summary.csv, sweep.csv, results.json and PNGs."""
     cohort = Path(cohort_dir)
     if not (cohort / "cohort.json").is_file():
@@ -590,7 +623,7 @@ def run_protocol(cohort_dir: StrPath, out_dir: StrPath, workers: int | None = No
     out.mkdir(parents=True, exist_ok=True)
     cache = str(out / "cache")
     tasks = plan(cohort, quick=quick, cache_dir=cache, sweep=sweep, budget=budget, sweep_pairs=sweep_pairs,
-                 curve=curve, subjects=subjects, prior=prior)
+                 curve=curve, subjects=subjects, prior=prior, prior_scope=prior_scope)
     t0 = time.perf_counter()
     prepare_cache(tasks, workers)
     results = execute(tasks, workers, progress, journal=out / "runs.jsonl")

@@ -107,15 +107,22 @@ class ShapePrior:
     @classmethod
     def build(cls, shapes: FloatArray | list[FloatArray], max_modes: int | None = None,
               limit: float = 2.5, iterations: int = 10, source_sha256: str = "",
-              appearance: AppearanceModel | None = None) -> ShapePrior:
+              appearance: AppearanceModel | None = None, size_from: np.ndarray | None = None) -> ShapePrior:
         """Generalised Procrustes alignment (similarity, unit-size mean fixed to the first shape's size
         and pose) of ``shapes`` (k, n, 3) in correspondence, then PCA of the aligned shapes.
 
         max_modes: keep at most this many modes (default k - 1, all the data has).
+        size_from: (k,) bool, the shapes whose centroid sizes set ``size_factor`` (default all), e.g. the
+        shapes of the new subject's own group when the modes are learnt from several groups that differ in
+        size but share their shape variation.
         """
         x = np.asarray(shapes, dtype=np.float64)
         if x.ndim != 3 or x.shape[2] != 3 or x.shape[0] < 2:
             raise InputError(f"a shape prior needs >= 2 shapes of shape (n, 3), got {x.shape}", "prior")
+        sized = np.ones(x.shape[0], dtype=bool) if size_from is None else np.asarray(size_from, dtype=bool)
+        if sized.shape != (x.shape[0],) or not sized.any():
+            raise InputError(f"size_from must mark at least one of the {x.shape[0]} shapes (got shape "
+                             f"{sized.shape}, {int(sized.sum())} marked)", "prior")
         mean = x[0].copy()
         aligned = x.copy()
         for _ in range(iterations):
@@ -131,7 +138,7 @@ class ShapePrior:
             if done:
                 break
         size = np.sqrt(((x - x.mean(axis=1, keepdims=True)) ** 2).sum(axis=2).mean(axis=1))  # (k,) mm
-        size_factor = float(np.exp(np.log(size).mean())) / _centroid_size(mean)
+        size_factor = float(np.exp(np.log(size[sized]).mean())) / _centroid_size(mean)
         dev = (aligned - mean).reshape(x.shape[0], -1)
         _, sv, vt = np.linalg.svd(dev, full_matrices=False)
         k = x.shape[0] - 1 if max_modes is None else min(int(max_modes), x.shape[0] - 1)
@@ -303,11 +310,13 @@ def build_prior(vertices: FloatArray, faces: IntArray, surfaces: list[tuple[Floa
                 include_source: bool = True, max_modes: int | None = None, limit: float = 2.5,
                 cache_dir: StrPath | None = None, progress: Callable[[int, int], None] | None = None,
                 images: Sequence[Volume] | None = None, source_image: Volume | None = None,
-                appearance: dict[str, Any] | None = None) -> ShapePrior:
+                appearance: dict[str, Any] | None = None, size_from: Sequence[bool] | None = None) -> ShapePrior:
     """A prior on the source mesh (vertices (n, 3), faces) from training ``surfaces`` [(v, f), ...] (mm):
     each is put in correspondence by :func:`correspond`; the source's own shape joins them if
     ``include_source``. ``cache_dir`` keeps the correspondences (see :func:`cached_correspondence`);
-    ``progress(done, total)`` is called after each.
+    ``progress(done, total)`` is called after each. ``size_from`` (one bool per training surface; the
+    source, when included, always counts) picks the shapes whose typical size the template takes
+    (:meth:`ShapePrior.build`); by default all.
 
     ``images`` (one per training surface, its subject's image) and ``appearance`` (the profile settings
     ``feature``, ``blur_sigma_mm``, ``length``, ``spacing_mm``) add an appearance model: the mean unit
@@ -323,6 +332,8 @@ def build_prior(vertices: FloatArray, faces: IntArray, surfaces: list[tuple[Floa
     if images is not None and appearance is None:
         raise InputError("training images need the appearance settings (feature, blur_sigma_mm, length, "
                          "spacing_mm)", "prior")
+    if size_from is not None and len(size_from) != len(surfaces):
+        raise InputError(f"size_from has {len(size_from)} entries for {len(surfaces)} training surfaces", "prior")
     shapes = [v] if include_source else []
     corresponded = []
     for i, (tv, tf) in enumerate(surfaces):
@@ -341,5 +352,6 @@ def build_prior(vertices: FloatArray, faces: IntArray, surfaces: list[tuple[Floa
                                  "pair up and share the world frame)", "prior")
         model = build_appearance(f, samples, str(appearance["feature"]), float(appearance["blur_sigma_mm"]),
                                  int(appearance["length"]), float(appearance["spacing_mm"]))
+    sized = None if size_from is None else np.array(([True] if include_source else []) + [bool(b) for b in size_from])
     return ShapePrior.build(np.array(shapes), max_modes=max_modes, limit=limit, source_sha256=array_sha256(v, f),
-                            appearance=model)
+                            appearance=model, size_from=sized)
