@@ -106,10 +106,15 @@ def test_segment_in_the_browser_click_undo_save_and_replay(chromium, phantom_fil
         assert ev.error is None and ev.axis == "axial"
         assert ev.hit.voxel == tuple(int(i) for i in voxel)  # the server got the click at that voxel
         sid = ev.future.result(10.0)
-        page.wait_for_timeout(1500)
-        d1 = float(np.min(np.linalg.norm(state.frame.vertices - target, axis=1)))
-        assert d1 < 0.6 * d0, f"the mesh did not move toward the click ({d0:.2f} -> {d1:.2f} mm)"
-        assert len(app.push_log) - n_pushes >= 10  # live updates went out meanwhile
+
+        def gap() -> float:
+            return float(np.min(np.linalg.norm(state.frame.vertices - target, axis=1)))
+
+        # the rate is the benchmark's business (`workbench bench app`); here: the mesh follows the click and
+        # a stream of live updates goes out meanwhile (within a generous time, the machine may be busy)
+        moved = bp.wait_for(lambda: gap() < 0.6 * d0, 15.0)
+        assert moved, f"the mesh did not move toward the click ({d0:.2f} -> {gap():.2f} mm)"
+        assert bp.wait_for(lambda: len(app.push_log) - n_pushes >= 10, 15.0), "no stream of live updates"
         assert [s.id for s in state.frame.springs] == [sid]
 
         # undo with the keyboard
