@@ -116,6 +116,9 @@ class SegmentationProtocolParams(_Params):
     budget: int = Field(3, ge=0, le=50, description="simulated expert clicks per registration")
     n_vertices: int = Field(642, ge=42, le=20_000)
     max_iterations: int = Field(150, ge=1, le=2000, description="per automatic stage (init, deform)")
+    prior_scope: Literal["cohort", "group"] = Field(
+        "cohort", description="whose surfaces and images train each run's prior: every other subject of the cohort "
+                              "(template sized by the source's group) or the group's other members only")
 
 
 class EngineOverrides(_Params):

@@ -27,7 +27,8 @@ def protocol(params: SegmentationProtocolParams, ctx: Any) -> dict[str, Any]:
         cohort = write_cohort(out / "cohort", n_subjects=params.n_subjects, seed=params.seed, workers=1)
     else:
         cohort = cohort_dir(getattr(ctx, "data_dir", None), params.cohort)
-    tasks = P.plan(cohort, quick=params.quick, cache_dir=str(out / "cache"), sweep=params.sweep, budget=params.budget)
+    tasks = P.plan(cohort, quick=params.quick, cache_dir=str(out / "cache"), sweep=params.sweep, budget=params.budget,
+                   prior_scope=params.prior_scope)
     if not tasks:
         raise InputError("the cohort gives no source/target pairs (need two subjects in a group)", "cohort")
     for t in tasks:

@@ -98,3 +98,39 @@ def test_acoustic_synth_helmholtz_and_inverse_cancel_through_workers(client: Cli
     quarter = [(2 * k - 1) * C_SOUND / (4 * 0.175) for k in (1, 2)]
     assert st["result"]["helmholtz_hz"] == pytest.approx(quarter, rel=0.03)
     assert st["result"]["webster_hz"] == pytest.approx(quarter, rel=1e-3)
+
+
+def test_segmentation_protocol_passes_the_prior_scope_to_the_plan(tmp_path, monkeypatch) -> None:
+    """The run kind's ``prior_scope`` reaches the protocol's plan; an unknown scope is refused by the
+    parameters' validation, before any work."""
+    from pydantic import ValidationError
+
+    from server.kinds.params import SegmentationProtocolParams
+    from server.kinds.segmentation import protocol
+    from workbench.errors import InputError
+    from workbench.segmentation import protocol as P
+
+    seen: list[str] = []
+
+    def plan(cohort, **kw):
+        seen.append(kw["prior_scope"])
+        return []
+
+    monkeypatch.setattr(P, "plan", plan)
+    (tmp_path / "cohorts" / "c").mkdir(parents=True)
+    (tmp_path / "cohorts" / "c" / "cohort.json").write_text("{}")
+
+    class Ctx:
+        out_dir = tmp_path / "out"
+        data_dir = tmp_path
+
+        def progress(self, *a) -> None:
+            pass
+
+    for scope in ("cohort", "group"):
+        with pytest.raises(InputError, match="no source/target pairs"):
+            protocol(SegmentationProtocolParams(cohort="c", prior_scope=scope), Ctx())
+    assert seen == ["cohort", "group"]
+    assert SegmentationProtocolParams().prior_scope == "cohort"
+    with pytest.raises(ValidationError, match="prior_scope"):
+        SegmentationProtocolParams(prior_scope="everyone")
