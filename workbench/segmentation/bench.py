@@ -31,19 +31,20 @@ def _case(args: argparse.Namespace) -> tuple[Any, Any, Any]:
         src = SourceModel(read_volume(s.image), np.asarray(v), np.asarray(f), n_vertices=2502)
         name = f"cohort {s.id} -> {t.id}"
         if args.protocol:
-            # as in the protocol: a shape prior from the group's other members (not the target)
+            # as in the protocol: a shape prior from the cohort's other subjects (not the target), the
+            # template sized by the source's group
             from workbench.segmentation.appearance import profile_settings
             from workbench.segmentation.protocol import protocol_params
             from workbench.segmentation.shape_prior import build_prior
 
             t0 = time.perf_counter()
             target = read_volume(t.image)
-            members = [e for e in entries if e.group == s.group and e.id not in (s.id, t.id)]
+            members = [e for e in entries if e.id not in (s.id, t.id)]
             train = [read_surface(e.surface) for e in members]
             settings = profile_settings(protocol_params(), float(np.min(target.spacing)))
             src.prior = build_prior(src.vertices, src.faces, [(np.asarray(a), np.asarray(b)) for a, b in train],
                                     images=[read_volume(e.image) for e in members], source_image=src.image,
-                                    appearance=settings)
+                                    appearance=settings, size_from=[e.group == s.group for e in members])
             name += (f"; shape prior and appearance model of {len(train) + 1} subjects "
                      f"({src.prior.modes.shape[0]} modes) built in {time.perf_counter() - t0:.1f} s")
             return src, target, name
