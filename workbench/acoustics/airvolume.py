@@ -517,6 +517,8 @@ def _restore_sigpipe() -> None:
     SIGPIPE so that a write to a closed socket or pipe raises :class:`BrokenPipeError`; without this, the
     first such write after meshing (a browser tab closed, a client gone) would kill the whole process.
     """
+    if not hasattr(signal, "SIGPIPE"):  # not a POSIX system
+        return
     wanted = signal.getsignal(signal.SIGPIPE)  # Python's own record, untouched by Gmsh's C code
     if wanted is None:  # installed outside Python: nothing to go back to
         return
