@@ -148,7 +148,8 @@ def run_one(params: dict[str, Any]) -> dict[str, Any]:
             settings = profile_settings(engine, float(np.min(target_image.spacing)))
         size_from = None
         if params.get("size_training") is not None:
-            size_from = [p in set(params["size_training"]) for p in params["training"]]
+            sized = set(params["size_training"])
+            size_from = [p in sized for p in params["training"]]
         source.prior = _cached_prior(source, [_load_surface(p) for p in params["training"]], params, images,
                                      settings, size_from)
         source.check_prior(source.prior)
