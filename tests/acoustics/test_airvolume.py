@@ -5,9 +5,8 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
-import signal
+import subprocess
 import sys
-import threading
 
 import numpy as np
 import pytest
@@ -254,29 +253,41 @@ def test_non_planar_openings_are_cut_to_clean_rings():
     assert closed.volume == pytest.approx(area * (zm[0] - zg[0]), rel=1e-9)
 
 
-def _sigpipe_ignored() -> bool:
-    with open("/proc/self/status") as f:
-        mask = next(int(line.split()[1], 16) for line in f if line.startswith("SigIgn:"))
-    return bool(mask & (1 << (signal.SIGPIPE - 1)))
+_SIGPIPE_CHECK = """
+import os, sys, threading
+import numpy as np
+from workbench.acoustics.airvolume import close_airway, mesh_air_volume
+from workbench.acoustics.airway import Airway, tube_surface
+z = np.linspace(0.0, 0.05, 10)
+line = np.column_stack([np.zeros_like(z), np.zeros_like(z), z])
+v, f = tube_surface(line, np.full(z.size, 3e-4), 1.0, 24)
+closed = close_airway(Airway(v, f, line[0].copy(), line[-1].copy()))
+if sys.argv[1] == "thread":
+    t = threading.Thread(target=mesh_air_volume, args=(closed, 0.006))
+    t.start()
+    t.join()
+else:
+    mesh_air_volume(closed, 0.006)
+with open("/proc/self/status") as f:
+    mask = next(int(line.split()[1], 16) for line in f if line.startswith("SigIgn:"))
+print("ignored" if mask & (1 << 12) else "default", flush=True)
+r, w = os.pipe()
+os.close(r)
+try:
+    os.write(w, b"x")
+except BrokenPipeError:
+    print("BrokenPipeError", flush=True)
+"""
 
 
 @needs_gmsh
 @pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads the signal mask from /proc")
-@pytest.mark.parametrize("in_thread", [False, True])
-def test_meshing_keeps_sigpipe_ignored(in_thread):
-    """Gmsh's initialize() resets SIGPIPE to 'terminate'; after meshing, a write to a closed pipe must still
-    raise BrokenPipeError in this process instead of killing it."""
-    signal.signal(signal.SIGPIPE, signal.SIG_IGN)  # Python's start-up setting
-    closed = close_airway(straight_airway(0.05, 3e-4, n_rings=10))
-    if in_thread:
-        t = threading.Thread(target=mesh_air_volume, args=(closed, 0.006))
-        t.start()
-        t.join()
-    else:
-        mesh_air_volume(closed, 0.006)
-    assert _sigpipe_ignored()
-    r, w = os.pipe()
-    os.close(r)
-    with pytest.raises(BrokenPipeError):
-        os.write(w, b"x")
-    os.close(w)
+@pytest.mark.parametrize("where", ["main", "thread"])
+def test_meshing_keeps_sigpipe_ignored(where):
+    """Gmsh's first initialize() in a process resets SIGPIPE to 'terminate'; after meshing (on the main
+    thread or another), a write to a closed pipe must still raise BrokenPipeError instead of killing the
+    process. Each case runs in a fresh interpreter, so that its meshing is that first initialize()."""
+    out = subprocess.run([sys.executable, "-c", _SIGPIPE_CHECK, where], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, f"killed or failed (code {out.returncode}): {out.stderr[-500:]}"
+    assert out.stdout.split() == ["ignored", "BrokenPipeError"]

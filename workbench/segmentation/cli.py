@@ -158,7 +158,8 @@ def cmd_shape_prior(args: argparse.Namespace) -> int:
         unknown = [p for p in args.size_from if p not in args.surfaces]
         if unknown:
             raise InputError(f"--size-from {unknown[0]} is not one of the --surfaces", "size-from")
-        size_from = [p in set(args.size_from) for p in args.surfaces]
+        sized = set(args.size_from)
+        size_from = [p in sized for p in args.surfaces]
     t0 = time.perf_counter()
     prior = build_prior(v, f, training, max_modes=args.max_modes, limit=args.limit, size_from=size_from,
                         progress=lambda i, n: print(f"  correspondence {i}/{n}", flush=True),
