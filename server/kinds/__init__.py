@@ -142,7 +142,8 @@ KINDS: dict[str, RunKind] = {
                 "time-domain synthesis of a vowel from an area function (WAV artifact)"),
         RunKind("helmholtz", P.HelmholtzParams, "server.kinds.acoustics:helmholtz",
                 ("workbench.acoustics.helmholtz:helmholtz_resonances", "workbench.acoustics.tubemesh:tube_from_area_function"),
-                "3D Helmholtz resonances of a tube meshed from an area function"),
+                "3D Helmholtz resonances of a tube swept along an area function or a built-in airway, or of the "
+                "airway's meshed air volume (needs gmsh)"),
         RunKind("forward", P.ForwardParams, "server.kinds.anatomy:forward",
                 ("workbench.anatomy.generic:default_model", "workbench.anatomy.build:build_fe",
                  "workbench.fem.solvers:forward_simulate"),

@@ -82,17 +82,42 @@ def synth(params: AcousticSynthParams, ctx: Any) -> dict[str, Any]:
 
 
 def helmholtz(params: HelmholtzParams, ctx: Any) -> dict[str, Any]:
-    """3D Helmholtz resonances of a tube meshed from the area function, beside Webster's."""
+    """3D Helmholtz resonances beside Webster's: of a tube swept along the tract (straight for an area
+    function, along the centre line for an airway), or of an airway's air volume (artifact: a figure of the
+    mid-sagittal section and the first modes)."""
     import workbench.acoustics as ac
+    from workbench.acoustics.sources import airway_area, airway_surface, bent_along
 
-    af = area_function(params)
-    ctx.progress(0.05, "meshing")
-    mesh = ac.tube_from_area_function(af, layers_per_m=params.layers_per_cm * 100, n_rings=params.n_rings)
-    ctx.progress(0.2, "solving")
-    res = ac.helmholtz_resonances(mesh, params.n_modes)
-    web = ac.webster_resonances(af, params.n_modes).frequencies
-    out = {"helmholtz_hz": _hz(res.frequencies), "webster_hz": _hz(web), "tets": int(res.n_tets),
-           "dofs": int(res.n_dofs)}
+    if params.mesh == "volume":
+        from workbench.acoustics.airfigure import plot_air_volume
+        from workbench.acoustics.airresonance import airway_resonances
+
+        assert params.airway is not None
+        glottis = params.glottis or "absorbing"
+        ctx.progress(0.05, "meshing the air volume")
+        r = airway_resonances(airway_surface(params.airway), params.h_mm * 1e-3, params.n_modes, glottis=glottis)
+        ctx.progress(0.8, "drawing the modes")
+        plot_air_volume({f"airway {params.airway}": r}, ctx.out_dir / "helmholtz.png")
+        out = {"mesh": "volume", "glottis": glottis, "helmholtz_hz": _hz(r.helmholtz), "webster_hz": _hz(r.webster),
+               "sr_hz": _hz(r.sr), "sr_factor": float(r.sr_factor), "tets": int(r.n_tets), "dofs": int(r.n_dofs),
+               "tract_length_cm": float(r.area_function.length * 100),
+               "surface_volume_cm3": float(r.surface_volume * 1e6), "mesh_volume_cm3": float(r.mesh_volume * 1e6)}
+    else:
+        glottis = params.glottis or "closed"
+        ctx.progress(0.05, "meshing")
+        centre = None
+        if params.airway is not None:
+            af, centre = airway_area(params.airway)
+            af = bent_along(af, centre)
+        else:
+            af = area_function(params)
+        mesh = ac.tube_from_area_function(af, centre, layers_per_m=params.layers_per_cm * 100,
+                                          n_rings=params.n_rings)
+        ctx.progress(0.2, "solving")
+        res = ac.helmholtz_resonances(mesh, params.n_modes, glottis=glottis)
+        web = ac.webster_resonances(af, params.n_modes, glottis=glottis).frequencies
+        out = {"mesh": "swept", "glottis": glottis, "helmholtz_hz": _hz(res.frequencies), "webster_hz": _hz(web),
+               "tets": int(res.n_tets), "dofs": int(res.n_dofs), "tract_length_cm": float(af.length * 100)}
     _write_json(ctx.out_dir / "helmholtz.json", out)
     ctx.progress(1.0, "done")
     return out

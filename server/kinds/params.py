@@ -68,9 +68,31 @@ class AcousticSynthParams(_AcousticSource):
 
 
 class HelmholtzParams(_AcousticSource):
+    """3D Helmholtz resonances of an area function's swept tube, or of a built-in airway: swept along its own
+    centre line (``mesh="swept"``) or its air volume meshed with tetrahedra (``mesh="volume"``)."""
+
+    airway: Literal["default", "model"] | None = Field(
+        None, description="a built-in airway surface instead of area_function / vowel: 'default' or 'model' "
+                          "(fitted to the generic tongue-jaw model)")
+    mesh: Literal["swept", "volume"] = Field("swept", description="'volume' needs an airway")
     n_modes: int = Field(4, ge=1, le=20)
     layers_per_cm: float = Field(2.0, ge=0.5, le=10, allow_inf_nan=False, description="mesh layers along the tract")
     n_rings: int = Field(3, ge=1, le=8, description="mesh rings across a section")
+    h_mm: float = Field(3.0, ge=1.0, le=10.0, allow_inf_nan=False, description="tetrahedron size of the air volume, mm")
+    glottis: Literal["closed", "absorbing"] | None = Field(
+        None, description="glottis condition (default: closed for a swept tube, absorbing for an air volume)")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> HelmholtzParams:
+        given = [n for n in ("area_function", "vowel", "airway") if getattr(self, n) is not None]
+        if len(given) != 1:
+            raise ValueError("give exactly one of area_function, vowel or airway"
+                             + (f" (got {', '.join(given)})" if given else ""))
+        if self.mesh == "volume" and self.airway is None:
+            raise ValueError("mesh 'volume' meshes an airway surface's air: give airway ('default' or 'model')")
+        if self.mesh == "volume" and self.n_modes < 3:
+            raise ValueError("mesh 'volume' needs n_modes >= 3 (its SR scaling matches the three lowest resonances)")
+        return self
 
 
 class ForwardParams(_Params):

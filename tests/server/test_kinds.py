@@ -100,6 +100,63 @@ def test_acoustic_synth_helmholtz_and_inverse_cancel_through_workers(client: Cli
     assert st["result"]["webster_hz"] == pytest.approx(quarter, rel=1e-3)
 
 
+def test_helmholtz_of_the_built_in_airway_swept_and_as_an_air_volume(client: Client) -> None:
+    """The airway's own shape through the backend: the tube swept along its centre line and its meshed air
+    volume both agree with the 1D Webster resonances of the same airway's area function (an independent
+    model) within 3 %; the air volume run equals a direct call and ships a PNG of its modes."""
+    import importlib.util
+
+    ok, why = KINDS["helmholtz"].availability()
+    if not ok:
+        pytest.skip(why)
+    if importlib.util.find_spec("gmsh") is None:
+        pytest.skip("Gmsh is not installed")
+    from workbench.acoustics.airresonance import airway_resonances
+    from workbench.acoustics.sources import airway_area, airway_surface, bent_along
+    from workbench.acoustics.webster import webster_resonances
+
+    swept = client.submit_run("helmholtz", {"airway": "default", "n_modes": 3, "layers_per_cm": 1.0, "n_rings": 1})
+    volume = client.submit_run("helmholtz", {"airway": "default", "mesh": "volume", "n_modes": 3, "h_mm": 5.0})
+    af, centre = airway_area("default")
+    closed = webster_resonances(bent_along(af, centre), 3).frequencies
+    st = client.wait(swept, timeout=120)
+    assert st["state"] == "succeeded", st
+    r = st["result"]
+    assert r["mesh"] == "swept" and r["glottis"] == "closed"
+    assert r["webster_hz"] == pytest.approx(closed, rel=1e-9)
+    assert r["helmholtz_hz"] == pytest.approx(closed, rel=0.03)
+    assert r["tract_length_cm"] == pytest.approx(af.length * 100)
+
+    st = client.wait(volume, timeout=180)
+    assert st["state"] == "succeeded", st
+    r = st["result"]
+    assert r["mesh"] == "volume" and r["glottis"] == "absorbing"
+    direct = airway_resonances(airway_surface("default"), 5e-3, 3, glottis="absorbing")
+    assert r["helmholtz_hz"] == pytest.approx(direct.helmholtz, rel=1e-6)
+    assert r["helmholtz_hz"] == pytest.approx(r["webster_hz"], rel=0.03)
+    assert r["webster_hz"] == pytest.approx(direct.webster, rel=1e-9)
+    assert abs(r["mesh_volume_cm3"] / r["surface_volume_cm3"] - 1.0) < 0.01
+    assert client.download(volume, "helmholtz.png")[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_helmholtz_parameters_name_what_is_wrong() -> None:
+    """A volume mesh needs an airway, one source only, and at least three modes; each refusal says so."""
+    from pydantic import ValidationError
+
+    from server.kinds.params import HelmholtzParams
+
+    bad = [({"vowel": "a", "mesh": "volume"}, "meshes an airway surface"),
+           ({"vowel": "a", "airway": "default"}, "exactly one of area_function, vowel or airway"),
+           ({}, "exactly one of"),
+           ({"airway": "default", "mesh": "volume", "n_modes": 2}, "n_modes >= 3"),
+           ({"airway": "elsewhere"}, "airway"),
+           ({"airway": "default", "mesh": "volume", "h_mm": 0.1}, "h_mm")]
+    for values, why in bad:
+        with pytest.raises(ValidationError, match=why):
+            HelmholtzParams.model_validate(values)
+    assert HelmholtzParams.model_validate({"airway": "model", "mesh": "volume"}).n_modes == 4
+
+
 def test_segmentation_protocol_passes_the_prior_scope_to_the_plan(tmp_path, monkeypatch) -> None:
     """The run kind's ``prior_scope`` reaches the protocol's plan; an unknown scope is refused by the
     parameters' validation, before any work."""

@@ -20,26 +20,15 @@ from workbench.errors import InputError
 
 
 def _airway_surface(spec: str) -> Any:
-    from workbench.acoustics.airway import airway_for_model, default_airway, load_airway
+    from workbench.acoustics.sources import airway_surface
 
-    source = spec.split(":", 1)[1]
-    if source == "default":
-        return default_airway()
-    if source == "model":
-        from workbench.anatomy.generic import default_model
-
-        return airway_for_model(default_model())
-    return load_airway(Path(source))
+    return airway_surface(spec.split(":", 1)[1])
 
 
 def _airway_area(spec: str) -> tuple[Any, Any]:
-    from workbench.acoustics.airvolume import prepare_airway
-    from workbench.acoustics.airway import area_function_from_airway, centre_line, smooth_polyline
+    from workbench.acoustics.sources import airway_area
 
-    airway = prepare_airway(_airway_surface(spec))  # cut where the openings are not clean
-    line = centre_line(airway)
-    af, _, _ = area_function_from_airway(airway, line=line)
-    return af, smooth_polyline(line)
+    return airway_area(spec.split(":", 1)[1])
 
 
 def resolve_area(spec: str, n_sections: int | None = None) -> Any:
@@ -160,15 +149,14 @@ def _cmd_helmholtz_volume(args: argparse.Namespace) -> int:
 
 
 def _cmd_helmholtz(args: argparse.Namespace) -> int:
-    import numpy as np
 
     if args.volume:
         return _cmd_helmholtz_volume(args)
     args.glottis = args.glottis or "closed"
 
-    from workbench.acoustics.airway import default_centre_line, polyline_curvature
-    from workbench.acoustics.area import AreaFunction
+    from workbench.acoustics.airway import default_centre_line
     from workbench.acoustics.helmholtz import helmholtz_resonances
+    from workbench.acoustics.sources import bent_along
     from workbench.acoustics.tubemesh import tube_from_area_function
     from workbench.acoustics.webster import scaled_resonances, webster_resonances
 
@@ -179,12 +167,8 @@ def _cmd_helmholtz(args: argparse.Namespace) -> int:
     else:
         af = resolve_area(args.area, args.sections)
         centre = default_centre_line(200) if args.bent else None
-    if centre is not None and af.curvature is None:  # Webster sees the (length-scaled) line's curvature
-        seg = np.linalg.norm(np.diff(centre, axis=0), axis=1)
-        scale = af.length / seg.sum()
-        arc = np.concatenate([[0.0], np.cumsum(seg)]) * scale
-        kappa = polyline_curvature(centre) / scale
-        af = AreaFunction(af.lengths, af.areas, af.times, np.interp(af.centres, arc, kappa), af.name)
+    if centre is not None:  # Webster sees the (length-scaled) line's curvature
+        af = bent_along(af, centre)
     mesh = tube_from_area_function(af, centre, layers_per_m=args.layers_per_cm * 100, n_rings=args.rings)
     t0 = time.perf_counter()
     res = helmholtz_resonances(mesh, args.n, c=args.c, glottis=args.glottis)
