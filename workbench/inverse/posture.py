@@ -43,19 +43,41 @@ class PostureResult:
 
 def reach_posture(model, first_frame_mm: np.ndarray, controls: Sequence[str], *, duration: float = 0.3,
                   alpha: float = 1e-3, beta: float = 1e-3, h: float = 0.01,
-                  rigid_subset: Sequence[int] | None = None) -> PostureResult:
-    """Align the new utterance's first-frame marker points (nm, 3) mm to the model, then reach them.
+                  rigid_subset: Sequence[int] | None = None,
+                  body_points: Sequence[tuple[str, Sequence[float] | np.ndarray]] = (),
+                  reference: tuple[np.ndarray, np.ndarray] | None = None, iterations: int = 3,
+                  reuse_columns: bool = False) -> PostureResult:
+    """Align the new utterance's first-frame points (np, 3) mm to the model, then reach them.
 
-    ``rigid_subset``: markers used for the rigid fit (default all). Points near the bony attachments
-    deform least, so they separate head motion from the shape change best.
+    first_frame_mm: the markers' points, then those of ``body_points`` (np = markers + body points).
+    body_points: tracked points on the model's rigid bodies, (body name, world position (3,) m at the
+        model's current state), e.g. the lower incisor on the coupled model's mandible (as in
+        :class:`~workbench.inverse.tracking.TrackingController`).
+    rigid_subset: indices of the tracked points used for the rigid fit (default all). Points near the
+        bony attachments deform least, so they separate head motion from the shape change best.
+    reference: (model points (k, 3) mm, the same points seen in the first frame (k, 3) mm), k >= 3
+        head-fixed points (the upper incisor, the palate, the skull base) to fit the head motion to
+        instead of tracked points: on the coupled model the mandible and hyoid move, so only such points
+        tell the head's motion from the jaw's. ``rigid_subset`` must then be None.
+    iterations, reuse_columns: as in :class:`~workbench.inverse.tracking.TrackingController`.
     Returns the rigid transform (apply it to the whole new utterance's data) and the inverse solve.
     """
     x_model = model.marker_positions() / MM
+    if body_points:
+        x_model = np.concatenate([x_model, np.array([np.asarray(w, dtype=np.float64) for _, w in body_points])
+                                  .reshape(-1, 3) / MM])
     pts = np.asarray(first_frame_mm, dtype=np.float64)
     if pts.shape != x_model.shape:
-        raise InputError(f"{pts.shape[0]} points for {x_model.shape[0]} markers", "first frame")
-    sub = np.arange(len(pts)) if rigid_subset is None else np.asarray(rigid_subset, dtype=np.int64)
-    r, t = rigid_fit(pts[sub], x_model[sub])
+        raise InputError(f"{pts.shape[0] if pts.ndim == 2 else pts.shape} points for {x_model.shape[0]} markers "
+                         "and body points", "first frame")
+    if reference is not None:
+        if rigid_subset is not None:
+            raise InputError("give either reference points or a rigid subset of the tracked points", "reference")
+        ref_model, ref_seen = (np.asarray(a, dtype=np.float64) for a in reference)
+        r, t = rigid_fit(ref_seen, ref_model)
+    else:
+        sub = np.arange(len(pts)) if rigid_subset is None else np.asarray(rigid_subset, dtype=np.int64)
+        r, t = rigid_fit(pts[sub], x_model[sub])
     aligned = pts @ r.T + t
     rms = float(np.sqrt(np.mean(np.sum((aligned - x_model) ** 2, axis=1))))
     n = max(2, int(round(duration / h)) + 1)
@@ -63,7 +85,8 @@ def reach_posture(model, first_frame_mm: np.ndarray, controls: Sequence[str], *,
     # move toward the aligned posture smoothly (half-cosine), then hold it
     w = 0.5 - 0.5 * np.cos(np.pi * np.clip(times / (0.6 * duration), 0, 1))
     path = x_model[None] + w[:, None, None] * (aligned - x_model)[None]
-    ctl = TrackingController(model, PointTrajectories(path, times), controls, alpha=alpha, beta=beta, h=h)
+    ctl = TrackingController(model, PointTrajectories(path, times), controls, alpha=alpha, beta=beta, h=h,
+                             body_points=body_points, iterations=iterations, reuse_columns=reuse_columns)
     res = ctl.run(duration)
-    final = float(np.linalg.norm(model.marker_positions() / MM - aligned, axis=1).mean())
+    final = float(np.linalg.norm(res.marker_positions[-1] - aligned, axis=1).mean())
     return PostureResult(r, t, rms, res, final)
