@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from workbench.app.panels.runs import NO_API, BackendLink, activation_image
+from workbench.app.panels.runs import NO_API, BackendLink, activation_image, png_rgb
 from workbench.errors import InputError, WorkbenchError
 
 from .conftest import make_app
@@ -57,6 +57,31 @@ def test_a_run_shows_progress_and_its_result(attached):
     here = ac.lossless_resonances(ac.vowel_area_function("i"), 4)
     assert np.allclose(shown["result"]["lossless_hz"], here, rtol=1e-9)
     assert "lossless_hz" in r.result_text.content or "length_m" in r.result_text.content
+
+
+def test_a_helmholtz_run_of_the_airway_shows_its_modes(attached):
+    """The tab's default Helmholtz run (the built-in airway's air volume) succeeds, its F1-F3 lie within 3 %
+    of the same airway's Webster resonances, and its figure of the modes is shown as an image."""
+    import importlib.util
+
+    if importlib.util.find_spec("gmsh") is None:
+        pytest.skip("Gmsh is not installed")
+    app, panels = attached
+    r = panels.runs
+    r.kind.value = "helmholtz"
+    assert '"mesh": "volume"' in r.params.value
+    rid = r.submit_from_gui()
+    st = panels.backend.wait(rid, timeout=180)
+    assert st["state"] == "succeeded", st
+    shown = r.show_result(rid)
+    res = shown["result"]
+    assert len(res["helmholtz_hz"]) == 3
+    assert np.allclose(res["helmholtz_hz"], res["webster_hz"], rtol=0.03)
+    h, w, c = shown["image_shape"]
+    assert c == 3 and h > 100 and w > 2 * h  # one row of mode panels
+    assert r.result_image.visible and "helmholtz_hz" in r.result_text.content
+    with pytest.raises(InputError, match="not a PNG"):
+        png_rgb(b"GIF89a not a png")
 
 
 def test_cancel_stops_a_running_run(attached):

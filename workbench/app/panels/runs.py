@@ -5,7 +5,7 @@
 through it. Without an API the tab says so. :class:`RunsPanel` polls the run list in its own thread
 (every ``poll_s`` seconds while attached) and updates one row per run (state, progress bar, cancel button,
 "Show result"); results are shown as a markdown summary, the inverse run's activations as a plot, an
-acoustic synthesis as audio and spectrum.
+acoustic synthesis as audio and spectrum, a Helmholtz run's air-volume modes as its figure.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ DEFAULT_PARAMS: dict[str, dict[str, Any]] = {
     "forward": {"bones": "fixed", "activations": {"GGP": 0.3}, "duration_s": 0.05, "step_s": 0.01},
     "acoustic_synth": {"vowel": "a", "duration_s": 0.3},
     "acoustic_resonances": {"vowel": "i"},
+    "helmholtz": {"airway": "default", "mesh": "volume", "n_modes": 3, "h_mm": 4.0},
 }
 FINAL = frozenset({"succeeded", "failed", "cancelled", "interrupted"})
 NO_API = (
@@ -319,6 +320,8 @@ class RunsPanel:
             image = activation_image(
                 data["times"], [str(c) for c in data["controls"]], data["estimated"], data["true"]
             )
+        elif st["kind"] == "helmholtz" and "helmholtz.png" in names:
+            image = png_rgb(client.download(run_id, "helmholtz.png"))
         if image is not None:
             self.result_image.image = image
             self.result_image.visible = True
@@ -327,6 +330,19 @@ class RunsPanel:
             self.result_image.visible = False
         self.shown = shown
         return shown
+
+
+def png_rgb(data: bytes) -> np.ndarray:
+    """(h, w, 3) uint8 RGB of PNG file contents (a run's figure artifact)."""
+    import io
+
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            return np.asarray(im.convert("RGB"), dtype=np.uint8)
+    except (UnidentifiedImageError, OSError) as exc:
+        raise InputError(f"not a PNG image: {exc}", "artifact") from None
 
 
 def activation_image(
