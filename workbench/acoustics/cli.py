@@ -149,7 +149,6 @@ def _cmd_helmholtz_volume(args: argparse.Namespace) -> int:
 
 
 def _cmd_helmholtz(args: argparse.Namespace) -> int:
-
     if args.volume:
         return _cmd_helmholtz_volume(args)
     args.glottis = args.glottis or "closed"
