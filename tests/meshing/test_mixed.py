@@ -47,6 +47,48 @@ def test_reference_elements_have_unit_quality():
     assert np.isclose(tet_aspect_ratio(regular, np.array([[0, 1, 2, 3]]))[0], 1.0, atol=1e-3)
 
 
+def test_optimisation_brings_a_tetrahedron_back_to_regular():
+    """One free apex over a fixed equilateral base: the optimum of 1 / AR is the regular tetrahedron's apex
+    (AR = 1), on the side the apex started on; a node held on a plane by its projection stays on it."""
+    from workbench.meshing.mixed import MeshTopology
+
+    base = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, np.sqrt(3) / 2, 0.0]])
+    apex = np.array([0.5, np.sqrt(3) / 6, np.sqrt(2.0 / 3.0)])
+    x = np.vstack([base, apex + [0.3, -0.2, 0.25]])
+    tets = np.array([[0, 1, 2, 3]])
+    topo = MeshTopology(4, {"tet4": tets})
+    assert tet_aspect_ratio(x, tets)[0] > 1.1
+    fixed = np.array([True, True, True, False])
+    y = topo.optimise(x, fixed, np.zeros(4, dtype=bool), lambda p: p, iterations=40, step=0.2)
+    assert np.array_equal(y[:3], base)
+    assert np.linalg.norm(y[3] - apex) < 0.01
+    assert tet_aspect_ratio(y, tets)[0] < 1.001
+    # the same apex held on the plane z = 0.5 by its projection: it stays there, over the base's centroid
+    on_plane = np.array([False, False, False, True])
+    x[3, 2] = 0.5
+    z = topo.optimise(x, fixed, on_plane, lambda p: p * [1, 1, 0] + [0, 0, 0.5], iterations=40, step=0.2)
+    assert np.allclose(z[3], [0.5, np.sqrt(3) / 6, 0.5], atol=0.01)
+
+
+def test_optimisation_improves_the_quality_table(ellipsoid):
+    """The final optimisation lowers the tetrahedra's mean and worst AR and raises the worst JR of the
+    pyramids and wedges, leaves the regular hexahedra as they were, inverts nothing, and keeps the
+    boundary on the surface."""
+    plain = mesh_surface(ellipsoid.vertices, ellipsoid.faces, 5.0, optimise_iterations=0)
+    best = mesh_surface(ellipsoid.vertices, ellipsoid.faces, 5.0)
+    rows = {r.cell_type: r for r in plain.quality}, {r.cell_type: r for r in best.quality}
+    assert rows[1]["tet4"].mean < rows[0]["tet4"].mean - 0.1
+    assert rows[1]["tet4"].minimum < rows[0]["tet4"].minimum  # the worst tetrahedron's AR
+    for t in ("pyr5", "wedge6"):  # the worst JR of the other patterns
+        assert rows[1][t].minimum > rows[0][t].minimum, t
+    assert rows[1]["hex8"].mean == pytest.approx(rows[0]["hex8"].mean, abs=1e-12)
+    assert best.stats["inverted"] == 0
+    once, _ = boundary_faces(best.mesh)
+    nodes = np.unique(np.concatenate([np.asarray(f) for f in once]))
+    d = np.abs(trimesh.proximity.signed_distance(ellipsoid, best.mesh.nodes[nodes]))
+    assert np.median(d) < 1e-6
+
+
 def test_mesh_is_valid_and_uses_all_four_types(ellipsoid_mesh):
     m = ellipsoid_mesh.mesh
     counts = m.counts()

@@ -13,13 +13,16 @@ Pipeline (all in the surface's unit, mm for segmented tongues):
    hexahedra keeps prismatic symmetry and is split into two wedges instead;
 5. the nodes on the outer boundary are projected onto the surface;
 6. smart Laplacian smoothing (Freitag & Plassmann 2000): an inner node moves to the mean of its
-   neighbours only where the worst scaled Jacobian of its elements does not get worse.
+   neighbours only where the worst scaled Jacobian of its elements does not get worse;
+7. a pattern-search optimisation of every node for the quality table's measures (tetrahedra 1 / AR, the
+   other elements JR), the boundary nodes sliding along the surface.
 """
 
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.ndimage as ndi
@@ -27,7 +30,14 @@ import scipy.ndimage as ndi
 from workbench.errors import InputError
 from workbench.fem.mesh import Mesh
 from workbench.geometry import inside_grid
-from workbench.meshing.quality import CORNERS, QualityRow, quality_table, scaled_jacobians
+from workbench.meshing.quality import (
+    CORNERS,
+    QualityRow,
+    corner_jacobians,
+    jacobian_ratio,
+    quality_table,
+    scaled_jacobians,
+)
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +67,7 @@ def mesh_surface(
     smoothing_sweeps: int = 4,
     projection_rounds: int = 4,
     min_quality: float = 0.05,
+    optimise_iterations: int = 12,
     progress=None,
 ) -> MeshingResult:
     """Mesh the inside of a closed surface with hexahedra, wedges, pyramids and tetrahedra.
@@ -71,6 +82,8 @@ def mesh_surface(
     projection_rounds: rounds of (projection of boundary nodes, smoothing of inner nodes).
     min_quality: a node move is refused where it would leave an element with a scaled Jacobian below it;
         boundary nodes that cannot reach the surface stay short of it (reported as ``max_surface_gap``).
+    optimise_iterations: passes of the final quality optimisation (:meth:`MeshTopology.optimise`, first
+        steps 0.1 ``element_size``; 0: none).
     progress: optional callable ``progress(fraction, message)``.
 
     Returns
@@ -202,6 +215,18 @@ def mesh_surface(
         nodes = topo.move_valid(nodes, target, surf_nodes, min_quality=min_quality)
         nodes = topo.smooth(nodes, fixed=surf_nodes, sweeps=smoothing_sweeps, min_quality=min_quality)
         report(0.5 + 0.4 * (_ + 1) / projection_rounds, "projection and smoothing")
+    if optimise_iterations > 0:
+        # 7. quality optimisation: every node, the boundary's along the surface
+        from workbench.segmentation.geometry import SurfaceLocator
+
+        report(0.9, "quality optimisation")
+        locator = SurfaceLocator(v, f, k=8)
+        # the nodes of the regular hexahedra keep their grid positions (the hexahedra stay cubes)
+        on_hex = np.zeros(len(nodes), dtype=bool)
+        on_hex[cells_out["hex8"].ravel() if "hex8" in cells_out else []] = True
+        nodes = topo.optimise(nodes, on_hex, surf_nodes, lambda p: locator.closest(p)[0], optimise_iterations,
+                              0.1 * h)
+        target[surf_nodes] = locator.closest(nodes[surf_nodes])[0]
     residual = np.linalg.norm(nodes[surf_nodes] - target[surf_nodes], axis=1)
     stats = {
         "projected_nodes": float(surf_nodes.sum()),
@@ -372,6 +397,83 @@ class MeshTopology:
         nz = counts > 0
         out[nz] = np.add.reduceat(q[inc.indices], inc.indptr[:-1][nz]) / counts[nz]
         return out
+
+    @classmethod
+    def _view(cls, cells: dict[str, np.ndarray], incidence: Any) -> MeshTopology:
+        """A topology of ``cells`` with a given node x element ``incidence`` (rows: the nodes asked about),
+        for :meth:`shape_quality`, :meth:`worst` and :meth:`mean` only (no neighbours, no colouring)."""
+        view = cls.__new__(cls)
+        view.cells, view.types, view.incidence = cells, list(cells), incidence
+        return view
+
+    def shape_quality(self, x: np.ndarray) -> np.ndarray:
+        """(elements,) shape quality in (0, 1], -1 where an element is inverted: the tetrahedra's inverse
+        aspect ratio 1 / AR, the other elements' Jacobian ratio JR (the measures of the quality table)."""
+        out = []
+        for t in self.types:
+            conn = self.cells[t]
+            if t == "tet4":
+                xe = x[conn]
+                l2 = sum(np.einsum("ij,ij->i", xe[:, a] - xe[:, b], xe[:, a] - xe[:, b])
+                         for a, b in ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))) / 6.0
+                vol = corner_jacobians(x, conn, "tet4")[:, 0] / 6.0
+                out.append(np.where(vol > 0, 6.0 * np.sqrt(2.0) * vol / np.maximum(l2, 1e-300) ** 1.5, -1.0))
+            else:
+                out.append(jacobian_ratio(x, conn, t))
+        return np.concatenate(out)
+
+    def optimise(self, x: np.ndarray, fixed: np.ndarray, surface: np.ndarray, project, iterations: int,
+                 step: float, worst_weight: float = 2.0, worst_cap: float = 0.3, shrink: float = 0.7) -> np.ndarray:
+        """Pattern-search optimisation of the node positions for the quality table's measures.
+
+        Compass search: in each of ``iterations`` passes over the colours, each node not ``fixed`` tries a
+        move of its own step (``step`` at first) along +-x, +-y, +-z (a ``surface`` node's trial position
+        is then put back on the surface by ``project``: points (k, 3) -> closest surface points (k, 3))
+        and takes the best of them if it raises worst_weight x min(worst incident quality, worst_cap) +
+        mean incident quality (:meth:`shape_quality`); no element is ever inverted. A node whose trials
+        all fail shrinks its step by ``shrink``. Only the elements around a colour's nodes are evaluated.
+        """
+        import scipy.sparse as sp
+
+        x = x.copy()
+        offsets = np.cumsum([0] + [len(self.cells[t]) for t in self.types])
+        passes = []  # per colour: its free nodes, and a view of their elements (members x elements incidence)
+        for col in range(self.n_colours):
+            members = np.flatnonzero((self.colour == col) & ~fixed)
+            if not len(members):
+                continue
+            inc = self.incidence[members]
+            elems = np.unique(inc.indices)
+            local = sp.csr_matrix((inc.data, np.searchsorted(elems, inc.indices), inc.indptr),
+                                  shape=(len(members), len(elems)))
+            sub = {t: self.cells[t][elems[(elems >= offsets[i]) & (elems < offsets[i + 1])] - offsets[i]]
+                   for i, t in enumerate(self.types)}
+            passes.append((members, MeshTopology._view({t: c for t, c in sub.items() if len(c)}, local)))
+        dirs = np.vstack([np.eye(3), -np.eye(3)])
+        steps = np.full(len(x), float(step))
+        for _ in range(iterations):
+            for members, view in passes:
+                rows = np.arange(len(members))
+                q = view.shape_quality(x)
+                best = worst_weight * np.minimum(view.worst(q, rows), worst_cap) + view.mean(q, rows)
+                start = best.copy()
+                best_pos = x[members].copy()
+                on_surface = surface[members]
+                for d in dirs:
+                    trial = x[members] + steps[members, None] * d
+                    if on_surface.any():
+                        trial[on_surface] = project(trial[on_surface])
+                    cand = x.copy()
+                    cand[members] = trial
+                    q = view.shape_quality(cand)
+                    worst = view.worst(q, rows)
+                    obj = worst_weight * np.minimum(worst, worst_cap) + view.mean(q, rows)
+                    better = (obj > best + 1e-12) & (worst > 0)
+                    best = np.where(better, obj, best)
+                    best_pos[better] = trial[better]
+                x[members] = best_pos
+                steps[members[best <= start]] *= shrink
+        return x
 
     def smooth(self, x: np.ndarray, fixed: np.ndarray, sweeps: int, min_quality: float,
                poor: float = 0.2) -> np.ndarray:
