@@ -40,15 +40,37 @@ def test_region_shift_finds_the_edge_of_a_ball(radius, expected):
     assert scores.shape == (model.vertices.shape[0], 7)
 
 
-def test_region_scores_match_a_direct_loop():
-    model = _sphere_model(9.0, blur_sigma_mm=1.0)
+def _layered_model(radius_mm: float, **kw):
+    """A ball of radius 10 mm whose outer 4 mm (r > 6 mm) are darker (0.6) than its core (1), with a sphere
+    mesh of ``radius_mm``: the interior level depends on how deep under the surface it is sampled."""
+    from workbench.imaging.volume import Volume
+
+    subject = blob_subject(shape=(48, 48, 48), semi_axes=(10.0, 10.0, 10.0), noise=0.0, neighbour=False)
+    img = subject.image
+    ijk = np.stack(np.meshgrid(*[np.arange(n) for n in img.shape], indexing="ij"), axis=-1).reshape(-1, 3)
+    centre = img.voxel_to_world(((np.array(img.shape) - 1) / 2.0)[None])[0]
+    r = np.linalg.norm(img.voxel_to_world(ijk.astype(np.float64)) - centre, axis=1).reshape(img.shape)
+    data = np.where(r <= 6.0, 1.0, np.where(r <= 10.0, 0.6, 0.0)).astype(np.float32)
+    target = Volume(data, img.affine.copy(), dict(img.metadata))
+    v, f = sphere_mesh(642)
+    src = SourceModel(target, v * 10.0 + centre, f)
+    model = SegmentationModel(src, target, EngineParams(**{**SMALL, **kw}))
+    model._x = v * radius_mm + centre
+    return model
+
+
+@pytest.mark.parametrize("depths", [None, (1.0, 3.0), (4.0, 7.0)])
+def test_region_scores_match_a_direct_loop(depths):
+    kw = {} if depths is None else {"region_interior_from_mm": depths[0], "region_interior_to_mm": depths[1]}
+    model = _layered_model(9.0, blur_sigma_mm=1.0, **kw)
+    lo, hi = depths or (2.0, 8.0)  # the default: 2-8 mm under the surface
     x = model._x
     nrm = pr.vertex_normals(x, model._faces, model._incidence)
     h, s = 1.0, 3
     got = model._region_scores(x, nrm, h, s)
     # the same score written out sample by sample
     feat = pr.feature_volume(model.target, "intensity", 1.0)
-    inside_pts = (x[:, None, :] - np.arange(2.0, 8.01, 1.0)[None, :, None] * nrm[:, None, :]).reshape(-1, 3)
+    inside_pts = (x[:, None, :] - np.arange(lo, hi + 0.01, 1.0)[None, :, None] * nrm[:, None, :]).reshape(-1, 3)
     vals, okk = pr.sample_profiles(feat, inside_pts, np.zeros_like(inside_pts), np.zeros(1))
     mu = np.median(vals[okk[:, 0], 0])
     sigma = max(1.4826 * np.median(np.abs(vals[okk[:, 0], 0] - mu)), 0.04 * np.percentile(feat.data, 99))
@@ -64,6 +86,10 @@ def test_region_scores_match_a_direct_loop():
             contrast = min(zb.mean() ** 2, 9.0)
             spread = min(zb.var(), 9.0)
             assert got[v, i] == pytest.approx((contrast - misfit_in - spread) / 9.0, abs=1e-6)
+    # the interior level is the core's (1) when sampled deep enough, the dark layer's (0.6) just under the
+    # surface: the medians of the sampled depths (r = 9 - depth), within what the 1 mm blur of the r = 6 mm
+    # edge adds
+    assert mu == pytest.approx({None: 1.0, (1.0, 3.0): 0.6, (4.0, 7.0): 1.0}[depths], abs=0.08)
 
 
 def test_weak_outward_moves_follow_the_profile_match():
@@ -100,8 +126,20 @@ def test_region_registration_on_a_blob_pair():
 
 
 @pytest.mark.parametrize("field, value", [("region_inside_mm", 0.0), ("region_outside_mm", -1.0),
-                                          ("region_min_score", 1.5), ("region_outward_gain", -0.1)])
+                                          ("region_min_score", 1.5), ("region_outward_gain", -0.1),
+                                          ("region_interior_from_mm", -1.0), ("region_interior_to_mm", 2.0)])
 def test_region_parameters_are_validated(field, value):
     with pytest.raises(InputError) as e:
         EngineParams(**{field: value})
     assert field in str(e.value)
+
+
+def test_the_interior_depths_hash_as_before_at_their_defaults():
+    """Sessions made before the interior depths were a parameter keep their state hash; other depths
+    change it."""
+    a = _sphere_model(9.0)
+    b = _sphere_model(9.0, region_interior_from_mm=2.0, region_interior_to_mm=8.0)
+    c = _sphere_model(9.0, region_interior_from_mm=6.0, region_interior_to_mm=14.0)
+    assert a.state_sha256() == b.state_sha256() != c.state_sha256()
+    params = a.params.to_dict()
+    assert params["region_interior_from_mm"] == 2.0 and params["region_interior_to_mm"] == 8.0

@@ -388,8 +388,8 @@ class SegmentationModel(CommandModel):
         """(n, 2 s + 1) appearance score of each shift, in [-1, 1]: inside tongue-like, outside not.
 
         The interior's intensity (median mu, scaled MAD sigma, floored at ``REGION_SIGMA_FLOOR`` of the
-        target's 99th percentile) is estimated at every call from the blurred target 2-8 mm under the
-        current surface. A boundary candidate at shift l splits the profile into ``region_inside_mm`` of
+        target's 99th percentile) is estimated at every call from the blurred target between
+        ``region_interior_from_mm`` and ``region_interior_to_mm`` under the current surface (every mm). A boundary candidate at shift l splits the profile into ``region_inside_mm`` of
         samples inside and ``region_outside_mm`` outside; in z-units of (mu, sigma) the score is a step
         fit whose inner level is the tongue's and whose outer level z_out is the outside's own mean:
         score = (min(z_out^2, 9) - mean inside min(z^2, 9) - min(var outside, 9)) / 9. The contrast term
@@ -398,7 +398,7 @@ class SegmentationModel(CommandModel):
         """
         p = self.params
         feat = self._feature_kind("target", "intensity", p.blur_sigma_mm)
-        depth = np.arange(2.0, 8.01, 1.0)
+        depth = np.arange(p.region_interior_from_mm, p.region_interior_to_mm + 0.01, 1.0)
         pts = (x[:, None, :] - depth[None, :, None] * nrm[:, None, :]).reshape(-1, 3)
         vals, ok = pr.sample_profiles(feat, pts, np.zeros_like(pts), np.zeros(1))
         inside = vals[ok[:, 0], 0]
@@ -584,7 +584,8 @@ class SegmentationModel(CommandModel):
         for late in ("spring_brush_mm", "spring_hysteresis_mm", "prior_blend"):  # added later: at 0, sessions made before it hash as they did
             if late in params and params[late] == 0:
                 del params[late]
-        for late, default in (("appearance", "source"), ("template", "source"), ("prior_fit", "evidence")):
+        for late, default in (("appearance", "source"), ("template", "source"), ("prior_fit", "evidence"),
+                              ("region_interior_from_mm", 2.0), ("region_interior_to_mm", 8.0)):
             if params.get(late) == default:
                 del params[late]
         cfg = json.dumps({

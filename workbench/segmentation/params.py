@@ -64,6 +64,8 @@ class EngineParams:
         prior fills in where the boundary is invisible; no effect without a prior (0 = the thesis).
     region_inside_mm, region_outside_mm: lengths of the profile inside / outside a boundary candidate
         that the "region" measure compares with the tongue's interior intensity, mm (> 0).
+    region_interior_from_mm, region_interior_to_mm: the depths under the current surface, mm, between which
+        the "region" measure samples the tongue's interior intensity (0 <= from < to).
     region_min_score: a "region" shift is applied only if its score reaches this, in [-1, 1].
     region_outward_gain: an outward "region" shift must beat the unshifted score by this much; other
         outward moves follow the NCC profile match (>= 0).
@@ -107,6 +109,8 @@ class EngineParams:
     region_outside_mm: float = 5.0
     region_min_score: float = 0.1
     region_outward_gain: float = 0.6
+    region_interior_from_mm: float = 2.0
+    region_interior_to_mm: float = 8.0
     appearance: str = "source"
     template: str = "source"
     prior_fit: str = "evidence"
@@ -125,7 +129,8 @@ class EngineParams:
         for name in ("radius_mm", "profile_spacing_mm", "alpha_e", "alpha_i", "spring_stiffness", "spring_weight",
                      "drag_stiffness", "plastic", "blur_sigma_mm", "min_similarity", "tolerance_mm", "global_blend",
                      "min_gain", "spring_radius_mm", "spring_brush_mm", "spring_hysteresis_mm", "prior_blend", "region_inside_mm",
-                     "region_outside_mm", "region_min_score", "region_outward_gain"):
+                     "region_outside_mm", "region_min_score", "region_outward_gain", "region_interior_from_mm",
+                     "region_interior_to_mm"):
             v = getattr(self, name)
             if v is None and name == "profile_spacing_mm":
                 continue
@@ -184,6 +189,10 @@ class EngineParams:
             raise bad("region_min_score", "must be in [-1, 1]")
         if not self.region_outward_gain >= 0:
             raise bad("region_outward_gain", "must be >= 0")
+        if not self.region_interior_from_mm >= 0:
+            raise bad("region_interior_from_mm", "must be >= 0")
+        if not self.region_interior_to_mm > self.region_interior_from_mm:
+            raise bad("region_interior_to_mm", "must be deeper than region_interior_from_mm")
         if self.appearance not in APPEARANCES:
             raise bad("appearance", f"must be one of {', '.join(APPEARANCES)}")
         if self.template not in TEMPLATES:
