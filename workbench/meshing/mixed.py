@@ -33,10 +33,10 @@ from workbench.geometry import inside_grid
 from workbench.meshing.quality import (
     CORNERS,
     QualityRow,
-    corner_jacobians,
     jacobian_ratio,
     quality_table,
     scaled_jacobians,
+    tet_aspect_ratio,
 )
 
 log = logging.getLogger(__name__)
@@ -413,11 +413,9 @@ class MeshTopology:
         for t in self.types:
             conn = self.cells[t]
             if t == "tet4":
-                xe = x[conn]
-                l2 = sum(np.einsum("ij,ij->i", xe[:, a] - xe[:, b], xe[:, a] - xe[:, b])
-                         for a, b in ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))) / 6.0
-                vol = corner_jacobians(x, conn, "tet4")[:, 0] / 6.0
-                out.append(np.where(vol > 0, 6.0 * np.sqrt(2.0) * vol / np.maximum(l2, 1e-300) ** 1.5, -1.0))
+                with np.errstate(divide="ignore"):
+                    ar = tet_aspect_ratio(x, conn)  # signed: negative where the tetrahedron is inverted
+                out.append(np.where(ar > 0, 1.0 / np.where(ar > 0, ar, 1.0), -1.0))
             else:
                 out.append(jacobian_ratio(x, conn, t))
         return np.concatenate(out)
