@@ -389,8 +389,9 @@ class SegmentationModel(CommandModel):
 
         The interior's intensity (median mu, scaled MAD sigma, floored at ``REGION_SIGMA_FLOOR`` of the
         target's 99th percentile) is estimated at every call from the blurred target between
-        ``region_interior_from_mm`` and ``region_interior_to_mm`` under the current surface (every mm). A boundary candidate at shift l splits the profile into ``region_inside_mm`` of
-        samples inside and ``region_outside_mm`` outside; in z-units of (mu, sigma) the score is a step
+        ``region_interior_from_mm`` and ``region_interior_to_mm`` under the current surface (every mm).
+        A boundary candidate at shift l splits the profile into ``region_inside_mm`` of samples inside and
+        ``region_outside_mm`` outside; in z-units of (mu, sigma) the score is a step
         fit whose inner level is the tongue's and whose outer level z_out is the outside's own mean:
         score = (min(z_out^2, 9) - mean inside min(z^2, 9) - min(var outside, 9)) / 9. The contrast term
         finds an edge only where the outside differs from the tongue; the two misfit terms centre the
