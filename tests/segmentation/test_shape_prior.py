@@ -8,6 +8,7 @@ import pytest
 from workbench.errors import CommandError, FormatError, InputError
 from workbench.imaging.volume import Volume
 from workbench.segmentation import EngineParams, SegmentationModel, SourceModel
+from workbench.segmentation import profiles as pr
 from workbench.segmentation.geometry import SurfaceLocator, fibonacci_sphere
 from workbench.segmentation.shape_prior import ShapePrior, build_prior, correspond, similarity_fit
 from workbench.segmentation.synthetic import _rotation, blob_subject
@@ -281,3 +282,50 @@ def test_prior_fit_weights_evidence_or_uniform(blob_case):
     assert np.abs(got["evidence"] - got["uniform"]).max() > 0.1
     with pytest.raises(InputError, match="prior_fit"):
         EngineParams(prior_fit="robust")
+
+
+def test_prior_outlier_refit_ignores_an_outward_leak(blob_case):
+    """A cap of the surface pushed 4 mm outward (a leak) with a clear edge everywhere: the plain fit is
+    dragged toward the cap and the goals ignore the prior (full evidence); with prior_outlier_mm = 2 the
+    refit recovers the shape without the cap and the cap's goals move blend x 1 toward it. An inward dent
+    is no outlier, and near a click (treated = 0) the cap is left to the expert."""
+    src, tgt, others = blob_case
+    source = SourceModel(src.image, src.vertices, src.faces)
+    prior = build_prior(source.vertices, source.faces, [(o.vertices, o.faces) for o in others])
+    sp = SourceModel(src.image, src.vertices, src.faces, prior=prior)
+    n = sp.vertices.shape[0]
+    shape = prior.fit(sp.vertices)  # a shape the prior represents
+    assert np.abs(prior.fit(shape) - shape).max() < 1e-6
+    m = SegmentationModel(sp, tgt.image, EngineParams(clusters=20, radius_mm=5.0, prior_fit="uniform",
+                                                      prior_outlier_mm=2.0))
+    normals = pr.vertex_normals(shape, m._faces, m._incidence)
+    cap = shape[:, 0] > shape[:, 0].max() - 3.0
+    assert 5 < cap.sum() < n // 5
+    scores = np.ones((n, 3))  # full evidence: the plain rule never pulls toward the prior
+    goals = shape + 0.01 * normals
+    blend = 0.5
+    for sign in (+1.0, -1.0):
+        y = shape + np.where(cap, sign * 4.0, 0.0)[:, None] * normals
+        plain = prior.fit(y)
+        got = m._prior_goals(goals, y, scores, None, blend)
+        if sign > 0:
+            # the plain fit follows the leak; the refit does not
+            assert np.abs(plain - shape)[cap].max() > 0.3
+            d_out = np.einsum("ij,ij->i", y - plain, pr.vertex_normals(plain, m._faces, m._incidence))
+            assert np.allclose(m._outward_distances(y, plain), np.maximum(d_out, 0.0))
+            refit = goals.copy()
+            refit[cap] = (got[cap] - (1 - blend) * goals[cap]) / blend
+            assert np.abs(refit[cap] - shape[cap]).max() < 0.05
+            assert np.abs(got[~cap] - goals[~cap]).max() < 1e-6
+            # near a click the cap keeps its weight and its image goals
+            keep = m._prior_goals(goals, y, scores, None, blend, np.where(cap, 0.0, 1.0))
+            assert np.abs(keep[cap] - goals[cap]).max() < 1e-12
+        else:
+            assert np.array_equal(got[cap], goals[cap])  # a dent is not pulled back
+    off = SegmentationModel(sp, tgt.image, EngineParams(clusters=20, radius_mm=5.0, prior_fit="uniform"))
+    y = shape + np.where(cap, 4.0, 0.0)[:, None] * normals
+    assert np.array_equal(off._prior_goals(goals, y, scores, None, blend), goals)
+    # the field is part of the model's state; negative values are refused
+    assert off.state_sha256() != m.state_sha256()
+    with pytest.raises(InputError, match="prior_outlier_mm"):
+        EngineParams(prior_outlier_mm=-1.0)

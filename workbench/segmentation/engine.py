@@ -133,6 +133,8 @@ REGION_SIGMA_FLOOR = 0.04
 
 #: weight of a vertex without image evidence in the shape prior's fit (1 + this for a clear edge)
 PRIOR_EVIDENCE_FLOOR = 0.2
+#: refits of the shape prior without the vertices far outside it (``EngineParams.prior_outlier_mm``)
+PRIOR_OUTLIER_REFITS = 1
 
 
 def _gain_ok(scores: FloatArray, best: np.ndarray, wvalid: np.ndarray, s: int, min_gain: float) -> np.ndarray:
@@ -492,7 +494,7 @@ class SegmentationModel(CommandModel):
             goals = (1.0 - p.global_blend) * goals + p.global_blend * g_all
         if self._mode == "deform" and p.prior_blend > 0 and self.source.prior is not None:
             # the statistical shape model's closest shape (pose + bounded modes), clicks weighted as in the fits
-            goals = self._prior_goals(goals, y, scores, weights, p.prior_blend)
+            goals = self._prior_goals(goals, y, scores, weights, p.prior_blend, self._click_free(x))
         alpha_i = 1.0 if self._mode == "init" else p.alpha_i
         new = y + alpha_i * (goals - y)
         if self._mode == "deform" and p.plastic > 0:
@@ -508,8 +510,23 @@ class SegmentationModel(CommandModel):
         if len(self.history) > 20000:
             del self.history[:10000]
 
+    def _click_free(self, x: FloatArray) -> FloatArray | None:
+        """(n,) in [0, 1]: 0 at the springs' vertices rising to 1 at max(spring_radius_mm,
+        spring_brush_mm) from them (squared distance ramp); None without springs."""
+        if not self._springs:
+            return None
+        reach = max(self.params.spring_radius_mm, self.params.spring_brush_mm)
+        free = np.ones(x.shape[0])
+        if reach <= 0:
+            return free
+        for s in self._springs.values():
+            if 0 <= s.vertex < x.shape[0]:
+                r = np.linalg.norm(x - x[s.vertex], axis=1) / reach
+                free = np.minimum(free, np.minimum(r, 1.0) ** 2)
+        return free
+
     def _prior_goals(self, goals: FloatArray, y: FloatArray, scores: FloatArray, weights: FloatArray | None,
-                     blend: float) -> FloatArray:
+                     blend: float, treated: FloatArray | None = None) -> FloatArray:
         """Goals (n, 3) blended toward the shape prior's fit where the image shows little.
 
         The evidence e_i in [0, 1] of vertex i is its best similarity score (clipped; none = 0). The prior
@@ -518,6 +535,12 @@ class SegmentationModel(CommandModel):
         ``prior_fit="uniform"`` the vertex weights alone), and vertex
         i's goal moves a fraction blend x (1 - e_i) toward that fit: visible boundary follows the image,
         invisible boundary the statistics of the training shapes.
+
+        With ``prior_outlier_mm`` = c > 0 the fit is robust to surface that has leaked outward: a vertex
+        d mm outside the fit (along its normal) keeps the weight factor (1 - (d/c)^2)^2 (Tukey's biweight;
+        0 beyond c) in a refit, and its goal moves max(1 - e_i, (d/c)^2) x blend toward the refit, however
+        strong its edge. ``treated`` (n,) in [0, 1] scales both per vertex (0 near the expert's clicks,
+        whose word beats the statistics; None = 1 everywhere).
         """
         assert self.source.prior is not None
         n = y.shape[0]
@@ -530,7 +553,23 @@ class SegmentationModel(CommandModel):
             np.ones(n) if weights is None else weights)
         g_prior = self.source.prior.fit(y, w)
         wb = blend * (1.0 - ev)
+        c = self.params.prior_outlier_mm
+        if c > 0:
+            # a stretch of surface far outside the prior's fit has most likely run into a tongue-like
+            # neighbour and stopped at its far edge: refit without it, then treat it as unseen
+            treat = np.ones(n) if treated is None else treated
+            for _ in range(PRIOR_OUTLIER_REFITS):
+                u = np.clip(self._outward_distances(y, g_prior) / c, 0.0, 1.0)
+                g_prior = self.source.prior.fit(y, w * (1.0 - treat * (1.0 - (1.0 - u * u) ** 2)) + 1e-12)
+            u = np.clip(self._outward_distances(y, g_prior) / c, 0.0, 1.0)
+            wb = blend * np.maximum(1.0 - ev, treat * u * u)
         return (1.0 - wb[:, None]) * goals + wb[:, None] * g_prior  # type: ignore[no-any-return]
+
+    def _outward_distances(self, y: FloatArray, fit: FloatArray) -> FloatArray:
+        """(n,) mm: how far each point of ``y`` (n, 3) lies outside the surface ``fit`` (n, 3, this mesh's
+        faces) along the fit's vertex normals; 0 for points inside."""
+        nrm = pr.vertex_normals(fit, self._faces, self._incidence)
+        return np.maximum(np.einsum("ij,ij->i", y - fit, nrm), 0.0)  # type: ignore[no-any-return]
 
     @staticmethod
     def _brush(x: FloatArray, pulls: list[tuple[int, np.ndarray, float, float]], radius: float) -> FloatArray:
@@ -582,7 +621,7 @@ class SegmentationModel(CommandModel):
         params = self.params.to_dict()
         if params["similarity"] != "region":  # the region measure's settings have no effect then
             params = {k: v for k, v in params.items() if not k.startswith("region_")}
-        for late in ("spring_brush_mm", "spring_hysteresis_mm", "prior_blend"):  # added later: at 0, sessions made before it hash as they did
+        for late in ("spring_brush_mm", "spring_hysteresis_mm", "prior_blend", "prior_outlier_mm"):  # added later: at 0, sessions made before it hash as they did
             if late in params and params[late] == 0:
                 del params[late]
         for late, default in (("appearance", "source"), ("template", "source"), ("prior_fit", "evidence"),

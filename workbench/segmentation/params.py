@@ -79,6 +79,9 @@ class EngineParams:
     prior_fit: how the shape prior is fitted to the pulled positions each iteration: "evidence" (each vertex
         weighted by 0.2 + its image evidence) or "uniform" (every vertex alike); clicks weigh as in the
         cluster fits either way.
+    prior_outlier_mm: with a prior, surface lying farther than this outside the prior's fit is taken for a
+        leak into a tongue-like neighbour: left out of a refit and pulled toward it as if unseen, in
+        proportion to (distance / this)^2, away from the expert's clicks (mm, >= 0; 0 = off).
     """
 
     clusters: int = 300
@@ -114,6 +117,7 @@ class EngineParams:
     appearance: str = "source"
     template: str = "source"
     prior_fit: str = "evidence"
+    prior_outlier_mm: float = 0.0
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> InputError:
@@ -130,7 +134,7 @@ class EngineParams:
                      "drag_stiffness", "plastic", "blur_sigma_mm", "min_similarity", "tolerance_mm", "global_blend",
                      "min_gain", "spring_radius_mm", "spring_brush_mm", "spring_hysteresis_mm", "prior_blend", "region_inside_mm",
                      "region_outside_mm", "region_min_score", "region_outward_gain", "region_interior_from_mm",
-                     "region_interior_to_mm"):
+                     "region_interior_to_mm", "prior_outlier_mm"):
             v = getattr(self, name)
             if v is None and name == "profile_spacing_mm":
                 continue
@@ -197,6 +201,8 @@ class EngineParams:
             raise bad("appearance", f"must be one of {', '.join(APPEARANCES)}")
         if self.template not in TEMPLATES:
             raise bad("template", f"must be one of {', '.join(TEMPLATES)}")
+        if not self.prior_outlier_mm >= 0:
+            raise bad("prior_outlier_mm", "must be >= 0")
         if self.prior_fit not in PRIOR_FITS:
             raise bad("prior_fit", f"must be one of {', '.join(PRIOR_FITS)}")
         if self.init_transform not in ("rigid", "similarity"):

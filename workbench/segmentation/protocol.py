@@ -35,7 +35,7 @@ PROTOCOL_ENGINE: dict[str, Any] = {
     "alpha_e": 0.5, "global_blend": 0.0, "min_gain": 0.05,
     "spring_stiffness": 1.0, "spring_weight": 100.0, "spring_brush_mm": 20.0, "spring_hysteresis_mm": 1.0,
     "prior_blend": 0.5, "appearance": "model", "template": "prior_mean", "prior_fit": "uniform",
-    "region_interior_from_mm": 6.0, "region_interior_to_mm": 14.0,
+    "region_interior_from_mm": 6.0, "region_interior_to_mm": 14.0, "prior_outlier_mm": 5.0,
 }
 #: how the protocol's runs are prealigned before the initialisation mode (see ``prealign`` in the engine)
 PROTOCOL_PREALIGN = "similarity"
