@@ -329,3 +329,11 @@ def test_prior_outlier_refit_ignores_an_outward_leak(blob_case):
     assert off.state_sha256() != m.state_sha256()
     with pytest.raises(InputError, match="prior_outlier_mm"):
         EngineParams(prior_outlier_mm=-1.0)
+    # with image steps past the best shift the rule is refused, and a model keeps its parameters
+    assert EngineParams(prior_outlier_mm=5.0, alpha_e=1.0).alpha_e == 1.0
+    with pytest.raises(InputError, match="alpha_e <= 1"):
+        EngineParams(prior_outlier_mm=5.0, alpha_e=1.5)
+    h = m.state_sha256()
+    with pytest.raises(CommandError, match="alpha_e"):
+        m.set_params(alpha_e=1.5)
+    assert m.state_sha256() == h and m.params.alpha_e == 1.0

@@ -81,7 +81,8 @@ class EngineParams:
         cluster fits either way.
     prior_outlier_mm: with a prior, surface lying farther than this outside the prior's fit is taken for a
         leak into a tongue-like neighbour: left out of a refit and pulled toward it as if unseen, in
-        proportion to (distance / this)^2, away from the expert's clicks (mm, >= 0; 0 = off).
+        proportion to (distance / this)^2, away from the expert's clicks (mm, >= 0; 0 = off; > 0 needs
+        alpha_e <= 1).
     """
 
     clusters: int = 300
@@ -203,6 +204,12 @@ class EngineParams:
             raise bad("template", f"must be one of {', '.join(TEMPLATES)}")
         if not self.prior_outlier_mm >= 0:
             raise bad("prior_outlier_mm", "must be >= 0")
+        if self.prior_outlier_mm > 0 and self.alpha_e > 1:
+            # measured: at alpha_e 1.5 and 2 the outlier rule fed on the image step's overshoot and the
+            # surface drifted off the tongue (Dice 82.6 % and 44.3 % on the protocol's 8 sweep pairs)
+            raise InputError(f"prior_outlier_mm > 0 needs alpha_e <= 1 (got alpha_e {self.alpha_e!r}): with longer "
+                             "image steps the outlier rule feeds on their overshoot and the surface drifts off; "
+                             "set prior_outlier_mm to 0 to use alpha_e > 1", "prior_outlier_mm")
         if self.prior_fit not in PRIOR_FITS:
             raise bad("prior_fit", f"must be one of {', '.join(PRIOR_FITS)}")
         if self.init_transform not in ("rigid", "similarity"):

@@ -46,14 +46,14 @@ SWEEPS: dict[str, list[Any]] = {
     "clusters": [1, 50, 150, 300, 600],
     "radius_mm": [2.0, 4.0, 6.0, 10.0, 15.0],
     "search_range": [2, 3, 5, 8, 12],
-    "alpha_e": [0.25, 0.5, 1.0, 1.5, 2.0],
+    "alpha_e": [0.25, 0.5, 0.75, 1.0],  # beyond 1 the protocol's outlier rule refuses it (EngineParams)
     "prior_blend": [0.0, 0.25, 0.5, 0.75],
 }
 QUICK_SWEEPS: dict[str, list[Any]] = {
     "clusters": [1, 300],
     "radius_mm": [4.0, 10.0],
     "search_range": [3, 8],
-    "alpha_e": [0.5, 1.5],
+    "alpha_e": [0.5, 1.0],
 }
 
 
