@@ -369,6 +369,18 @@ def test_load_example_with_a_shape_prior_from_the_other_subjects(blob_cohort, tm
             assert getattr(model.params, name) == value, name
         assert model.params.profile_length == 20 and model.params.similarity == "region"
         assert "prior_blend" in app.param_inputs
+        # the outlier rule is shown; it refuses image steps past the best shift with a message, the model
+        # keeps its parameters, and with the rule off the longer step is accepted
+        assert app.param_inputs["prior_outlier_mm"].value == PROTOCOL_ENGINE["prior_outlier_mm"] > 0
+        app.param_inputs["alpha_e"].value = 1.5
+        with pytest.raises(Exception, match="alpha_e <= 1"):
+            app.apply_params().result(10.0)
+        assert app.state.params.alpha_e == PROTOCOL_ENGINE["alpha_e"]
+        app.param_inputs["prior_outlier_mm"].value = 0.0
+        app.apply_params().result(10.0)
+        assert app.state.params.alpha_e == 1.5 and app.state.params.prior_outlier_mm == 0.0
+        model.apply("set_params", alpha_e=PROTOCOL_ENGINE["alpha_e"],
+                    prior_outlier_mm=PROTOCOL_ENGINE["prior_outlier_mm"])
         # and an appearance model: the mean profiles of the source's and that subject's images
         assert model.params.appearance == "model" and prior.appearance is not None
         assert prior.appearance.subjects == 3 and prior.appearance.length == model.params.profile_length

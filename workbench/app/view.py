@@ -36,7 +36,7 @@ SELECTED_COLOR = (255, 60, 200)
 DRAG_COLOR = (120, 255, 120)
 #: Parameters shown in the GUI, when the engine's EngineParams has them.
 PARAM_FIELDS = ("clusters", "radius_mm", "search_range", "alpha_i", "alpha_e", "spring_stiffness", "spring_brush_mm",
-                "spring_hysteresis_mm", "prior_blend")
+                "spring_hysteresis_mm", "prior_blend", "prior_outlier_mm")
 #: prior_blend set when a model is built with a cohort shape prior (see ``load_example``)
 PRIOR_BLEND_DEFAULT = 0.5
 LAYOUTS = ("3D", "axial", "coronal", "sagittal")
