@@ -392,6 +392,7 @@ def test_load_example_with_a_shape_prior_from_the_other_subjects(blob_cohort, tm
         model.save_session(path)
         back = replay(path)  # the prior is read back from the work folder; bit for bit
         assert back.source.prior.sha256() == prior.sha256()
+        assert back.params.prior_outlier_mm > 0 and np.array_equal(back.vertices, model.vertices)
         # without the prior: thesis defaults (but springs with hysteresis), no prior
         app.load_example("F03", "F01", prior=False)
         assert app.state.model.source.prior is None and app.state.model.params.prior_blend == 0.0
