@@ -337,3 +337,23 @@ def test_prior_outlier_refit_ignores_an_outward_leak(blob_case):
     with pytest.raises(CommandError, match="alpha_e"):
         m.set_params(alpha_e=1.5)
     assert m.state_sha256() == h and m.params.alpha_e == 1.0
+
+
+def test_click_free_ramp_around_the_springs(blob_case):
+    """The outlier rule's fade near clicks: 0 at each spring's vertex, (d / reach)^2 out to reach =
+    max(spring_radius_mm, spring_brush_mm), 1 beyond, the minimum over springs; None without springs."""
+    src, tgt, _ = blob_case
+    m = SegmentationModel(SourceModel(src.image, src.vertices, src.faces), tgt.image,
+                          EngineParams(clusters=20, radius_mm=5.0, spring_radius_mm=4.0, spring_brush_mm=6.0))
+    x = m.vertices
+    assert m._click_free(x) is None
+    tip, back = int(np.argmax(x[:, 0])), int(np.argmin(x[:, 0]))
+    for v in (tip, back):
+        m.add_spring(x[v] + np.array([0.5, 0.0, 0.0]) * np.sign(x[v, 0]))
+    m.step(1)  # the springs pick their vertices
+    x = m.vertices
+    verts = [s.vertex for s in m.springs]
+    free = m._click_free(x)
+    d = np.min([np.linalg.norm(x - x[v], axis=1) for v in verts], axis=0)
+    assert np.allclose(free, np.minimum(d / 6.0, 1.0) ** 2, atol=1e-12)
+    assert free[verts].max() == 0.0 and 0 < (free < 1).sum() < x.shape[0] // 2
