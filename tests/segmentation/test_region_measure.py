@@ -134,12 +134,19 @@ def test_region_parameters_are_validated(field, value):
     assert field in str(e.value)
 
 
-def test_the_interior_depths_hash_as_before_at_their_defaults():
-    """Sessions made before the interior depths were a parameter keep their state hash; other depths
+def test_the_interior_depths_hash_as_before_at_their_defaults(monkeypatch):
+    """Sessions made before the interior depths (and the prior's outlier rule) were parameters keep their
+    state hash: at the defaults it equals the hash of parameters without those fields; other values
     change it."""
     a = _sphere_model(9.0)
-    b = _sphere_model(9.0, region_interior_from_mm=2.0, region_interior_to_mm=8.0)
     c = _sphere_model(9.0, region_interior_from_mm=6.0, region_interior_to_mm=14.0)
-    assert a.state_sha256() == b.state_sha256() != c.state_sha256()
+    d = _sphere_model(9.0, prior_outlier_mm=5.0)
+    now = a.state_sha256()
+    assert now != c.state_sha256() and now != d.state_sha256()
+    late = ("region_interior_from_mm", "region_interior_to_mm", "prior_outlier_mm")
     params = a.params.to_dict()
     assert params["region_interior_from_mm"] == 2.0 and params["region_interior_to_mm"] == 8.0
+    assert params["prior_outlier_mm"] == 0.0
+    full = EngineParams.to_dict
+    monkeypatch.setattr(EngineParams, "to_dict", lambda self: {k: v for k, v in full(self).items() if k not in late})
+    assert a.state_sha256() == now

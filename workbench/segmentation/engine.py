@@ -494,7 +494,8 @@ class SegmentationModel(CommandModel):
             goals = (1.0 - p.global_blend) * goals + p.global_blend * g_all
         if self._mode == "deform" and p.prior_blend > 0 and self.source.prior is not None:
             # the statistical shape model's closest shape (pose + bounded modes), clicks weighted as in the fits
-            goals = self._prior_goals(goals, y, scores, weights, p.prior_blend, self._click_free(x))
+            treated = self._click_free(x) if p.prior_outlier_mm > 0 else None
+            goals = self._prior_goals(goals, y, scores, weights, p.prior_blend, treated)
         alpha_i = 1.0 if self._mode == "init" else p.alpha_i
         new = y + alpha_i * (goals - y)
         if self._mode == "deform" and p.plastic > 0:
