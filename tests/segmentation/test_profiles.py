@@ -32,6 +32,24 @@ def test_ncc_search_finds_a_shifted_edge():
         assert np.all(best - s == true_shift), (true_shift, best - s)
 
 
+def test_best_shifts_threshold_ties_and_invalid_windows():
+    """Hand-made scores of 4 vertices over shifts -2..2: the best valid, finite score wins, ties go to the
+    smaller shift, and a vertex whose best score is below min_similarity gets no force."""
+    nan = np.nan
+    scores = np.array([[0.1, 0.7, 0.2, 0.3, 0.0],     # best 0.7 at shift -1
+                       [0.6, 0.1, 0.2, 0.6, 0.1],     # tie 0.6 at -2 and +1: the smaller shift, +1
+                       [0.9, nan, 0.4, 0.1, 0.95],    # 0.95 at +2 lies in an invalid window: 0.9 at -2
+                       [nan, nan, nan, nan, nan]])    # nothing to compare
+    valid = np.ones((4, 5), dtype=bool)
+    valid[2, 4] = False
+    best, ok = pr.best_shifts(scores, valid, 0.2)
+    assert list(best[:3] - 2) == [-1, 1, -2] and list(ok) == [True, True, True, False]
+    _, ok = pr.best_shifts(scores, valid, 0.65)  # the protocol's NCC threshold
+    assert list(ok) == [True, False, True, False]
+    _, ok = pr.best_shifts(scores, valid, 0.91)
+    assert not ok.any()
+
+
 def test_builtin_ncc_equals_pearson_correlation():
     rng = np.random.default_rng(0)
     ref = rng.normal(size=(4, 9))

@@ -42,7 +42,8 @@ class EngineParams:
     blur_sigma_mm: Gaussian blur of the images before the gradient, mm (>= 0).
     similarity: name of the similarity measure: "ncc" (the thesis), "region" (appearance of the tongue's
         interior for inward and strong outward moves, NCC elsewhere), or a "similarity_measures" plugin.
-    min_similarity: shifts whose best score is below this are not applied.
+    min_similarity: shifts whose best score is below this are not applied (with the "region" measure: the
+        threshold of its NCC profile match).
     tolerance_mm: convergence threshold on the mean vertex displacement per iteration, mm (> 0).
     max_iterations: iteration cap of ``converge`` (>= 1).
     init_transform: motion of the single cluster in initialisation mode: "rigid" (6 DOF, the thesis) or

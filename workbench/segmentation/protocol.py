@@ -36,6 +36,7 @@ PROTOCOL_ENGINE: dict[str, Any] = {
     "spring_stiffness": 1.0, "spring_weight": 100.0, "spring_brush_mm": 20.0, "spring_hysteresis_mm": 1.0,
     "prior_blend": 0.5, "appearance": "model", "template": "prior_mean", "prior_fit": "uniform",
     "region_interior_from_mm": 6.0, "region_interior_to_mm": 14.0, "prior_outlier_mm": 5.0,
+    "min_similarity": 0.65,
 }
 #: how the protocol's runs are prealigned before the initialisation mode (see ``prealign`` in the engine)
 PROTOCOL_PREALIGN = "similarity"
@@ -48,6 +49,7 @@ SWEEPS: dict[str, list[Any]] = {
     "search_range": [2, 3, 5, 8, 12],
     "alpha_e": [0.25, 0.5, 0.75, 1.0],  # beyond 1 the protocol's outlier rule refuses it (EngineParams)
     "prior_blend": [0.0, 0.25, 0.5, 0.75],
+    "min_similarity": [0.2, 0.35, 0.5, 0.65, 0.8],
 }
 QUICK_SWEEPS: dict[str, list[Any]] = {
     "clusters": [1, 300],
