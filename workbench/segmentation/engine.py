@@ -463,7 +463,6 @@ class SegmentationModel(CommandModel):
         weights = None
         pulls: list[tuple[int, np.ndarray, float, float]] = []
         if self._springs:
-            fade = np.ones(x.shape[0])
             for sid in sorted(self._springs):
                 s = self._springs[sid]
                 pt = np.asarray(s.point)
@@ -471,10 +470,7 @@ class SegmentationModel(CommandModel):
                 if v != s.vertex:
                     self._springs[sid] = Spring(s.id, s.point, v, s.stiffness)
                 pulls.append((v, pt, s.stiffness, p.spring_weight))
-                if p.spring_radius_mm > 0:
-                    r = np.linalg.norm(x - x[v], axis=1) / p.spring_radius_mm
-                    fade = np.minimum(fade, np.minimum(r, 1.0) ** 2)
-            disp = disp * fade[:, None]
+            disp = disp * self._spring_ramp(x, [v for v, _, _, _ in pulls], p.spring_radius_mm)[:, None]
         y = x + p.alpha_e * disp
         if self._drag is not None:
             # the dragged vertex weighs as much as the rest of the surface: the fit follows the cursor
@@ -516,15 +512,19 @@ class SegmentationModel(CommandModel):
         spring_brush_mm) from them (squared distance ramp); None without springs."""
         if not self._springs:
             return None
-        reach = max(self.params.spring_radius_mm, self.params.spring_brush_mm)
-        free = np.ones(x.shape[0])
-        if reach <= 0:
-            return free
-        for s in self._springs.values():
-            if 0 <= s.vertex < x.shape[0]:
-                r = np.linalg.norm(x - x[s.vertex], axis=1) / reach
-                free = np.minimum(free, np.minimum(r, 1.0) ** 2)
-        return free
+        verts = [s.vertex for s in self._springs.values() if 0 <= s.vertex < x.shape[0]]
+        return self._spring_ramp(x, verts, max(self.params.spring_radius_mm, self.params.spring_brush_mm))
+
+    @staticmethod
+    def _spring_ramp(x: FloatArray, vertices: list[int], reach: float) -> FloatArray:
+        """(n,) in [0, 1]: min over ``vertices`` of (d / reach)^2, capped at 1, d being the distance (mm)
+        of each point of ``x`` (n, 3) from the vertex; all 1 if ``reach`` <= 0."""
+        ramp = np.ones(x.shape[0])
+        if reach > 0:
+            for v in vertices:
+                r = np.linalg.norm(x - x[v], axis=1) / reach
+                ramp = np.minimum(ramp, np.minimum(r, 1.0) ** 2)
+        return ramp
 
     def _prior_goals(self, goals: FloatArray, y: FloatArray, scores: FloatArray, weights: FloatArray | None,
                      blend: float, treated: FloatArray | None = None) -> FloatArray:
