@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import SimpleITK as sitk
 
 from workbench.errors import FormatError, InputError
 from workbench.imaging.volume import Volume
@@ -413,79 +414,46 @@ class NrrdReader:
 
 
 # --- MetaImage -------------------------------------------------------------------------------------
-class _UnsupportedMetaImage(FormatError):
-    """A valid MetaImage variant the own parser does not handle (SimpleITK may)."""
-
-
-def _read_with_simpleitk(path: Path, why: FormatError) -> Volume:
+def _metaimage_header(path: Path) -> tuple[dict[str, str], int]:
+    """The ``Key = Value`` fields of a MetaImage header and the byte offset just past its
+    ``ElementDataFile`` line (where LOCAL data start); FormatError for anything else."""
     try:
-        import SimpleITK as sitk
-    except ImportError:
-        raise FormatError(f"{why.problem}; install SimpleITK to read this MetaImage variant", path) from None
-    try:
-        img = sitk.ReadImage(str(path))
-    except Exception as exc:
-        raise FormatError(f"{why.problem}, and SimpleITK cannot read it either ({exc})", path) from exc
-    if img.GetDimension() != 3:
-        raise InputError(f"the image is {img.GetDimension()}D; a 3D volume is needed", path)
-    arr = sitk.GetArrayFromImage(img)  # (k, j, i[, channels])
-    data = np.moveaxis(arr, (0, 1, 2), (2, 1, 0)) if arr.ndim == 4 else arr.transpose(2, 1, 0)
-    lps = np.eye(4)
-    lps[:3, :3] = np.asarray(img.GetDirection(), dtype=np.float64).reshape(3, 3) * np.asarray(img.GetSpacing())
-    lps[:3, 3] = img.GetOrigin()
-    return make_volume(data, _LPS_TO_RAS @ lps, {"source_format": "metaimage", "reader": "SimpleITK"}, path)
-
-
-_MET_TYPES = {
-    "MET_UCHAR": np.uint8,
-    "MET_CHAR": np.int8,
-    "MET_USHORT": np.uint16,
-    "MET_SHORT": np.int16,
-    "MET_UINT": np.uint32,
-    "MET_INT": np.int32,
-    "MET_ULONG": np.uint64,
-    "MET_LONG": np.int64,
-    "MET_ULONG_LONG": np.uint64,
-    "MET_LONG_LONG": np.int64,
-    "MET_FLOAT": np.float32,
-    "MET_DOUBLE": np.float64,
-}
-
-
-def parse_metaimage_header(raw: bytes, path: Path) -> tuple[dict[str, str], int]:
-    """Parses the ``Key = Value`` header of a MetaImage file.
-
-    Returns the fields and the byte offset just past the ``ElementDataFile`` line (where LOCAL data start).
-    """
+        with open(path, "rb") as fh:
+            raw = fh.read(1 << 16)
+    except OSError as exc:
+        raise FormatError(f"cannot open ({exc})", path) from exc
+    line_re = re.compile(rb"\s*([A-Za-z_][A-Za-z0-9_]*)\s*[=:]\s*(.*?)\s*")
     fields: dict[str, str] = {}
     pos = 0
-    line_re = re.compile(rb"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*[=:]\s*(.*?)\s*$")
-    while pos < len(raw):
+    while pos < len(raw) and len(fields) <= 200:
         end = raw.find(b"\n", pos)
         end = len(raw) if end < 0 else end
-        line = raw[pos:end]
-        pos = end + 1
+        line, pos = raw[pos:end].rstrip(b"\r"), end + 1
         if not line.strip():
             continue
-        m = line_re.match(line.rstrip(b"\r"))
+        m = line_re.fullmatch(line)
         if m is None:
             raise FormatError(f"not a MetaImage header line: {line[:60]!r}", path)
-        key = m.group(1).decode("ascii")
-        fields[key] = m.group(2).decode("utf-8", "replace")
-        if key == "ElementDataFile":
+        fields[m.group(1).decode("ascii")] = m.group(2).decode("utf-8", "replace")
+        if m.group(1) == b"ElementDataFile":
             return fields, pos
-        if len(fields) > 200:
-            break
     raise FormatError("MetaImage header without an ElementDataFile line (truncated or not MetaImage)", path)
 
 
-class MetaImageReader:
-    """MetaImage (.mha with attached data, .mhd + raw file): own parser, zlib-compressed data supported.
+def _sitk_reason(exc: Exception) -> str:
+    """The last line of a SimpleITK error (its reason, without the C++ source location)."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return lines[-1] if lines else type(exc).__name__
 
-    MetaImage positions are in LPS+ (the ITK convention): ``Offset`` is the first voxel's centre and
-    each triple of ``TransformMatrix`` is the direction of one voxel axis (i, then j, then k). Variants
-    the own parser does not handle (ASCII data, file lists, unusual element types) go to SimpleITK
-    when it is installed.
+
+class MetaImageReader:
+    """MetaImage (.mha with attached data, .mhd + data file), read by SimpleITK.
+
+    MetaImage positions are in LPS+ (the ITK convention); the volume's affine is their RAS+ form. Before
+    SimpleITK reads the data, the header is checked here so that a damaged file gets a clear error: a
+    missing ``ElementDataFile`` line or data file, a size that would not fit in memory, binary data shorter
+    than the header announces, compressed data without their ``CompressedDataSize`` or that do not
+    decompress to the announced size (SimpleITK itself would return such an image half empty).
     """
 
     name = "mha"
@@ -503,106 +471,80 @@ class MetaImageReader:
         path = Path(path)
         if options.get("series") is not None:
             raise InputError("series= applies to DICOM folders only", "series")
+        fields, data_offset = _metaimage_header(path)
+        reader = sitk.ImageFileReader()
+        reader.SetFileName(str(path))
+        reader.SetImageIO("MetaImageIO")
         try:
-            return self._read_own(path)
-        except _UnsupportedMetaImage as exc:
-            return _read_with_simpleitk(path, exc)
-
-    def _read_own(self, path: Path) -> Volume:
-        try:
-            with open(path, "rb") as fh:
-                head = fh.read(1 << 16)
-        except OSError as exc:
-            raise FormatError(f"cannot open ({exc})", path) from exc
-        fields, data_offset = parse_metaimage_header(head, path)
-
-        def ints(key: str, default: str | None = None) -> list[int]:
-            try:
-                return [int(v) for v in fields.get(key, default or "").split()]
-            except ValueError as exc:
-                raise FormatError(f"bad {key} {fields.get(key)!r}", path) from exc
-
-        def floats(key: str, default: str) -> np.ndarray:
-            try:
-                return np.array([float(v) for v in fields.get(key, default).split()], dtype=np.float64)
-            except ValueError as exc:
-                raise FormatError(f"bad {key} {fields.get(key)!r}", path) from exc
-
-        if fields.get("ObjectType", "Image").strip().lower() != "image":
-            raise FormatError(f"MetaImage ObjectType {fields.get('ObjectType')!r} is not an image", path)
-        ndims = ints("NDims", "0")
-        dims = ints("DimSize")
-        if len(ndims) != 1 or len(dims) != ndims[0] or not dims or min(dims) < 1:
-            raise FormatError(f"inconsistent NDims {fields.get('NDims')!r} / DimSize {fields.get('DimSize')!r}", path)
-        nd = ndims[0]
-        channels = ints("ElementNumberOfChannels", "1")[0]
-        etype = fields.get("ElementType", "").strip()
-        if etype not in _MET_TYPES:
-            raise _UnsupportedMetaImage(f"unsupported MetaImage ElementType {etype!r}", path)
-        dtype = np.dtype(_MET_TYPES[etype])
-        msb = fields.get("BinaryDataByteOrderMSB", fields.get("ElementByteOrderMSB", "False")).strip().lower() == "true"
-        dtype = dtype.newbyteorder(">" if msb else "<")
-        if fields.get("BinaryData", "True").strip().lower() != "true":
-            raise _UnsupportedMetaImage("ASCII MetaImage data (BinaryData = False) is not supported", path)
-        compressed = fields.get("CompressedData", "False").strip().lower() == "true"
+            reader.ReadImageInformation()
+        except RuntimeError as exc:
+            raise FormatError(f"not a readable MetaImage header ({_sitk_reason(exc)})", path) from None
+        dims = [int(d) for d in reader.GetSize()]
+        channels = int(reader.GetNumberOfComponents())
+        item = sitk.GetArrayFromImage(sitk.Image([1] * len(dims), reader.GetPixelID(), channels)).itemsize
         from workbench.memory import check_allocation
 
-        check_allocation(float(np.prod(np.asarray(dims, dtype=np.float64))) * channels, dtype.itemsize,
+        check_allocation(float(np.prod(np.asarray(dims, dtype=np.float64))) * channels, item,
                          f"the image's {' x '.join(map(str, dims))} voxels", str(path))
-        n_values = int(np.prod(dims)) * channels
-        n_bytes = n_values * dtype.itemsize
-        source = fields["ElementDataFile"].strip()
+        self._check_data(path, fields, data_offset, int(np.prod(dims)) * channels * item, dims)
         try:
-            if source.upper() == "LOCAL":
-                with open(path, "rb") as fh:
-                    fh.seek(data_offset)
-                    payload = fh.read()
-            else:
-                if " " in source or "%" in source or source.upper().startswith("LIST"):
-                    raise _UnsupportedMetaImage(
-                        f"MetaImage ElementDataFile {source!r} (file lists) is not supported", path
-                    )
-                data_path = (path.parent / source).resolve()
-                if not data_path.is_file():
-                    raise FormatError(f"its data file {source!r} does not exist", path)
-                with open(data_path, "rb") as fh:
-                    payload = fh.read()
-                header_size = ints("HeaderSize", "0")[0]
-                if header_size == -1:
-                    payload = payload[len(payload) - n_bytes:] if not compressed else payload
-                elif header_size > 0:
-                    payload = payload[header_size:]
-        except OSError as exc:
-            raise FormatError(f"cannot read the image data ({exc})", path) from exc
-        if compressed:
-            try:
-                payload = zlib.decompress(payload)
-            except zlib.error as exc:
-                raise FormatError(f"corrupt or truncated compressed data ({exc})", path) from exc
-        if len(payload) < n_bytes:
-            raise FormatError(
-                f"truncated: the header announces {n_bytes} bytes of data ({' x '.join(map(str, dims))} "
-                f"{etype}), the file holds {len(payload)}",
-                path,
-            )
-        flat = np.frombuffer(payload[:n_bytes], dtype=dtype).astype(dtype.newbyteorder("="))
-        # file order: channel fastest, then i, then j, then k
-        data = flat.reshape((*dims[::-1], channels))
-        data = np.transpose(data, (*range(nd - 1, -1, -1), nd))
-        if channels == 1:
-            data = data[..., 0]
+            img = reader.Execute()
+        except RuntimeError as exc:
+            raise FormatError(f"cannot read the image data ({_sitk_reason(exc)})", path) from None
+        arr = sitk.GetArrayFromImage(img)  # (k, j, i[, channels])
+        nd = img.GetDimension()
+        data = np.moveaxis(arr, tuple(range(nd)), tuple(range(nd - 1, -1, -1)))
         if nd != 3:
             make_volume(data, np.eye(4), {}, path)  # raises the 2D / 4D error
-        spacing = floats("ElementSpacing", " ".join(["1"] * nd))
-        origin = floats("Offset", fields.get("Origin", fields.get("Position", "0 0 0")))
-        tm = floats("TransformMatrix", fields.get("Rotation", fields.get("Orientation", "1 0 0 0 1 0 0 0 1")))
-        if spacing.shape != (3,) or origin.shape != (3,) or tm.shape != (9,):
-            raise FormatError("ElementSpacing / Offset / TransformMatrix must hold 3 / 3 / 9 numbers", path)
         lps = np.eye(4)
-        lps[:3, :3] = tm.reshape(3, 3).T * spacing  # triple a = direction of voxel axis a
-        lps[:3, 3] = origin
-        meta: dict[str, Any] = {"source_format": "metaimage"}
-        return make_volume(data, _LPS_TO_RAS @ lps, meta, path)
+        lps[:3, :3] = np.asarray(img.GetDirection(), dtype=np.float64).reshape(3, 3) * np.asarray(img.GetSpacing())
+        lps[:3, 3] = img.GetOrigin()
+        return make_volume(data, _LPS_TO_RAS @ lps, {"source_format": "metaimage", "reader": "SimpleITK"}, path)
+
+    @staticmethod
+    def _check_data(path: Path, fields: dict[str, str], data_offset: int, n_bytes: int, dims: list[int]) -> None:
+        """FormatError when the binary data of one LOCAL or detached data file are missing, short, or do
+        not decompress to the ``n_bytes`` the header announces (file lists and ASCII data: SimpleITK's)."""
+        if fields.get("BinaryData", "True").strip().lower() != "true":
+            return
+        source = fields["ElementDataFile"].strip()
+        if source.upper() == "LOCAL":
+            data_path, skip = path, data_offset
+        elif " " in source or "%" in source or source.upper().startswith("LIST"):
+            return
+        else:
+            data_path = (path.parent / source).resolve()
+            if not data_path.is_file():
+                raise FormatError(f"its data file {source!r} does not exist", path)
+            try:
+                skip = max(int(fields.get("HeaderSize", "0").split()[0]), 0)
+            except (ValueError, IndexError):
+                raise FormatError(f"bad HeaderSize {fields.get('HeaderSize')!r}", path) from None
+        compressed = fields.get("CompressedData", "False").strip().lower() == "true"
+        try:
+            if not compressed:
+                held = data_path.stat().st_size - skip
+                if held < n_bytes:
+                    raise FormatError(f"truncated: the header announces {n_bytes} bytes of data "
+                                      f"({' x '.join(map(str, dims))} {fields.get('ElementType', '').strip()}), "
+                                      f"the file holds {held}", path)
+                return
+            if "CompressedDataSize" not in fields:  # SimpleITK would return the image half empty
+                raise FormatError("compressed MetaImage data without a CompressedDataSize line", path)
+            z = zlib.decompressobj()
+            out = 0
+            with open(data_path, "rb") as fh:
+                fh.seek(skip)
+                while out < n_bytes and (chunk := fh.read(1 << 20)):
+                    out += len(z.decompress(chunk, n_bytes - out + 1))
+                    while z.unconsumed_tail and out < n_bytes:
+                        out += len(z.decompress(z.unconsumed_tail, n_bytes - out + 1))
+            if out < n_bytes:
+                raise FormatError(f"corrupt or truncated compressed data ({out} of {n_bytes} bytes)", path)
+        except zlib.error as exc:
+            raise FormatError(f"corrupt or truncated compressed data ({exc})", path) from None
+        except OSError as exc:
+            raise FormatError(f"cannot read the image data ({exc})", path) from None
 
 
 NIFTI_READER = NiftiReader()

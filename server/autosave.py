@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from workbench.errors import FormatError, InputError
+from workbench.outputs import write_atomic
 
 
 class SeqConflict(InputError):
@@ -70,13 +71,7 @@ class AutosaveLogs:
         if document.get("final") is not None:
             data += _line({"type": "final", **document["final"]})
         with self._lock(session_id):
-            path = self.path(session_id)
-            tmp = path.with_suffix(".tmp")
-            with open(tmp, "wb") as fh:
-                fh.write(data)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
+            write_atomic(self.path(session_id), data)
             last_it = max([int(c.get("iteration") or 0) for c in commands], default=0)
             self._state[session_id] = (len(commands), last_it)
 

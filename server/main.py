@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import logging
 import logging.handlers
-import os
 import signal
 import sys
 import threading
@@ -32,6 +31,7 @@ import uvicorn
 from server.app import create_app
 from server.settings import DEFAULT_MAX_UPLOAD_BYTES, Settings, default_data_dir
 from workbench.errors import InputError
+from workbench.outputs import write_atomic
 
 log = logging.getLogger(__name__)
 
@@ -167,9 +167,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         print(f"API token: in {handle.data_dir / 'token'}", flush=True)  # noqa: T201
     if args.port_file:
-        tmp = Path(args.port_file + ".tmp")
-        tmp.write_text(str(handle.port))
-        os.replace(tmp, args.port_file)
+        write_atomic(args.port_file, str(handle.port).encode())
     stop = threading.Event()
 
     def on_term(*_: object) -> None:

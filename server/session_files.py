@@ -9,9 +9,7 @@ A session document is a JSON object ``{"format": "workbench.<name>", "version": 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
-from pathlib import Path, PurePosixPath
+from pathlib import PurePosixPath
 from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -286,21 +284,3 @@ def validate_final(value: Any, what: str = "final") -> tuple[dict[str, Any], lis
     except ValidationError as exc:
         raise InputError(f"does not match the final-state schema: {_errors(exc)}", what) from None
     return clean, removed
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Writes ``data`` to ``path`` through a temporary file in the same folder and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise

@@ -1,8 +1,11 @@
 """Writing command outputs whole or not at all.
 
-* :func:`atomic_write_bytes` / :func:`atomic_write_text`: one file, written under a temporary name in
-  its own folder, flushed to disk (``fsync``) and renamed over the target; the new file gets the mode a
-  plain ``open()`` would give it (``0o666`` less the umask), or the mode of the file it replaces.
+* :func:`atomic_path`: the one way the workbench replaces a single file: a temporary name in the target's
+  folder for the caller to write, flushed to disk (``fsync``) and renamed over the target; the new file
+  gets the mode a plain ``open()`` would give it (``0o666`` less the umask), or the mode of the file it
+  replaces. :func:`write_atomic` writes bytes that way with no checks (the server's frequent writes);
+  :func:`atomic_write_bytes` / :func:`atomic_write_text` validate the path first and report a failure
+  as :class:`~workbench.errors.InputError` (command outputs).
 * :func:`check_output_file`: validates a single-file output path before any work is done.
 * :func:`output_folder`: a folder of several files (``segment --out``, ``phantom subject --out``, ...).
   The destination is validated when the object is made (before the command's work), the files are
@@ -38,15 +41,15 @@ import os
 import re
 import shutil
 import tempfile
-from collections.abc import Callable, Collection, Iterable
+from collections.abc import Callable, Collection, Iterable, Iterator
 from pathlib import Path
 from types import TracebackType
 
 from workbench.errors import InputError, WorkbenchError
 from workbench.types import StrPath
 
-__all__ = ["KILL_EXIT_CODE", "MANIFEST", "OutputFolder", "atomic_write_bytes", "atomic_write_text",
-           "check_output_file", "kill_point", "output_folder"]
+__all__ = ["KILL_EXIT_CODE", "MANIFEST", "OutputFolder", "atomic_path", "atomic_write_bytes", "atomic_write_text",
+           "check_output_file", "kill_point", "output_folder", "write_atomic"]
 
 #: Name of the manifest a command writes last into its output folder.
 MANIFEST = ".workbench-outputs.json"
@@ -127,32 +130,66 @@ def check_output_file(path: StrPath, what: str = "output") -> Path:
     return p
 
 
+@contextlib.contextmanager
+def atomic_path(path: StrPath) -> Iterator[Path]:
+    """Yields a temporary path in the folder of ``path`` for the block to write the file at; when the
+    block completes, that file is flushed to disk, given the mode a plain ``open()`` would give it (or
+    the mode of the file it replaces), renamed over ``path``, and the folder flushed.
+
+    The temporary name ends with the suffix of ``path`` (both suffixes of a ``.gz`` name), so writers
+    that choose the format by suffix, or add one (``numpy.savez``), write the right file. If the block
+    raises, the temporary file is removed and ``path`` is left as it was. Nothing is checked beforehand
+    and an :class:`OSError` reaches the caller as it is (see :func:`atomic_write_bytes` for the checked
+    form); the folder must exist.
+    """
+    p = Path(path)
+    folder = p.parent if str(p.parent) else Path(".")
+    suffix = "".join(p.suffixes[-2:]) if p.name.lower().endswith(".gz") else p.suffix
+    mode = _file_mode(p if p.exists() else None)
+    fd, name = tempfile.mkstemp(prefix=f".{p.name}.", suffix=f".tmp{suffix}", dir=folder)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.chmod(tmp, mode)
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    _fsync_dir(folder)
+
+
+def write_atomic(path: StrPath, data: bytes) -> Path:
+    """Writes ``data`` to ``path`` whole or not at all (:func:`atomic_path`), creating its folder.
+
+    No writability probe and no error translation: for callers that write often to a folder they
+    manage themselves (the server's session files and autosave logs); an :class:`OSError` propagates.
+    """
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(p) as tmp:
+        tmp.write_bytes(data)
+    return p
+
+
 def atomic_write_bytes(path: StrPath, data: bytes) -> Path:
     """Writes ``data`` to ``path`` atomically (temporary file in the same folder, fsync, rename).
 
-    Raises :class:`InputError` naming the path when it cannot be written; an existing file is then left
-    as it was and no temporary file remains.
+    Validates the path first (:func:`check_output_file`). Raises :class:`InputError` naming the path
+    when it cannot be written; an existing file is then left as it was and no temporary file remains.
     """
     p = check_output_file(path)
-    mode = _file_mode(p if p.exists() else None)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+        with atomic_path(p) as tmp:
+            tmp.write_bytes(data)
     except OSError as exc:
         raise InputError(f"cannot write ({_problem(exc)})", p) from None
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, mode)
-        os.replace(tmp, p)
-    except BaseException as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        if isinstance(exc, OSError):
-            raise InputError(f"cannot write ({_problem(exc)})", p) from None
-        raise
-    _fsync_dir(p.parent)
     kill_point(f"file {p.name}")
     return p
 

@@ -63,7 +63,9 @@ class AcousticSynthParams(_AcousticSource):
     sample_rate_hz: int = Field(44100, ge=8000, le=96000)
     tension_q: float = Field(0.6, ge=0.2, le=3.0, allow_inf_nan=False,
                              description="two-mass glottis tension factor (f0 about linear in q; 0.6 ~ 110 Hz)")
-    lung_pressure_pa: float = Field(800.0, ge=100, le=3000, allow_inf_nan=False)
+    lung_pressure_pa: float = Field(500.0, ge=100, le=3000, allow_inf_nan=False,
+                                    description="subglottal pressure, Pa (500: conversational modal voice, as "
+                                                "the two-mass glottis' default)")
     n_formants: int = Field(4, ge=1, le=6)
 
 

@@ -23,9 +23,9 @@ from server.session_files import (
     validate_command,
     validate_document,
     validate_final,
-    write_atomic,
 )
 from workbench.errors import InputError
+from workbench.outputs import write_atomic
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="/sessions", tags=["sessions"])

@@ -122,6 +122,7 @@ def _write_mha(path: Path, data: np.ndarray, lps_affine: np.ndarray, *, msb=Fals
         "BinaryData = True",
         f"BinaryDataByteOrderMSB = {msb}",
         f"CompressedData = {compress}",
+        *([f"CompressedDataSize = {len(payload)}"] if compress else []),
         "TransformMatrix = " + " ".join(f"{v:.12g}" for v in dirs.T.reshape(-1)),
         "Offset = " + " ".join(f"{v:.12g}" for v in lps_affine[:3, 3]),
         "ElementSpacing = " + " ".join(f"{v:.12g}" for v in sp),
@@ -224,3 +225,25 @@ def test_mha_ascii_variant_goes_to_simpleitk(tmp_path):
     np.testing.assert_array_equal(vol.data, i + 2 * j + 4 * k)
     np.testing.assert_allclose(vol.affine, [[-1, 0, 0, -1], [0, -2, 0, -2], [0, 0, 3, 3], [0, 0, 0, 1]])
     assert vol.metadata["reader"] == "SimpleITK"
+
+
+def test_mha_compressed_without_its_size_and_an_unreadable_header(tmp_path):
+    data = _data(shape=(4, 5, 6))
+    path = tmp_path / "z.mha"
+    _write_mha(path, data, np.eye(4), compress=True)
+    path.write_bytes(b"\n".join(ln for ln in path.read_bytes().split(b"\n") if not ln.startswith(b"CompressedDataSize")))
+    with pytest.raises(FormatError, match="z.mha.*without a CompressedDataSize"):
+        read_volume(path)
+    bad = tmp_path / "bad.mha"
+    bad.write_bytes(b"ObjectType = Image\nNDims = 3\nDimSize = 2 2 2\nElementDataFile = LOCAL\n" + bytes(8))
+    with pytest.raises(FormatError, match="bad.mha.*not a readable MetaImage header"):
+        read_volume(bad)
+    # a uint8 image with per-axis spacing: the values and the voxel centres come back (independent: the
+    # writer above lays the data out by hand, i fastest)
+    lab = (np.arange(4 * 5 * 6) % 7).astype(np.uint8).reshape(4, 5, 6)
+    a = np.diag([0.5, 2.0, 3.0, 1.0])
+    a[:3, 3] = [1.0, 2.0, 3.0]
+    _write_mha(tmp_path / "l.mhd", lab, a, detached=True)
+    vol = read_volume(tmp_path / "l.mhd")
+    np.testing.assert_array_equal(vol.data, lab)
+    np.testing.assert_allclose(vol.voxel_to_world([[3, 4, 5]])[0], [-(1.0 + 1.5), -(2.0 + 8.0), 3.0 + 15.0])

@@ -7,9 +7,9 @@ import pytest
 import trimesh
 
 from workbench.errors import InputError
+from workbench.geometry import boundary_faces, triangulate_faces
 from workbench.meshing.mixed import mesh_surface
 from workbench.meshing.quality import (
-    boundary_faces,
     corner_jacobians,
     element_volumes,
     format_quality_table,
@@ -84,8 +84,8 @@ def test_optimisation_improves_the_quality_table(ellipsoid):
     assert rows[2]["hex8"].mean == pytest.approx(rows[0]["hex8"].mean, abs=1e-12)
     for m in (best, kept):
         assert m.stats["inverted"] == 0
-        once, _ = boundary_faces(m.mesh)
-        nodes = np.unique(np.concatenate([np.asarray(f) for f in once]))
+        once, _ = boundary_faces(m.mesh.cells)
+        nodes = np.unique(once[once >= 0])
         d = np.abs(trimesh.proximity.signed_distance(ellipsoid, m.mesh.nodes[nodes]))
         assert np.median(d) < 1e-6
 
@@ -102,18 +102,19 @@ def test_mesh_is_valid_and_uses_all_four_types(ellipsoid_mesh):
 
 def test_mesh_is_conforming_and_its_boundary_lies_on_the_surface(ellipsoid, ellipsoid_mesh):
     m = ellipsoid_mesh.mesh
-    once, over = boundary_faces(m)
+    once, over = boundary_faces(m.cells)
     assert over == 0
-    nodes = np.unique(np.concatenate([np.asarray(f) for f in once]))
+    nodes = np.unique(once[once >= 0])
     # the faces used once are exactly the outer boundary: a closed surface whose nodes sit on the ellipsoid
     d = np.abs(trimesh.proximity.signed_distance(ellipsoid, m.nodes[nodes]))
     assert np.median(d) < 1e-6
     assert np.mean(d) < 0.3  # mm, at 5 mm elements
-    tris = []
-    for f in once:
-        tris.extend([f[:3]] if len(f) == 3 else [[f[0], f[1], f[2]], [f[0], f[2], f[3]]])
-    surf = trimesh.Trimesh(m.nodes, np.array(tris), process=True)
+    surf = trimesh.Trimesh(m.nodes, triangulate_faces(once), process=True)
     assert surf.is_watertight
+    # outward: the enclosed volume is positive and that of the elements (to the split of the boundary's
+    # slightly warped quads along one diagonal)
+    assert surf.is_winding_consistent
+    assert surf.volume == pytest.approx(element_volumes(m).sum(), rel=1e-3)
 
 
 def test_volume_matches_the_surface(ellipsoid, ellipsoid_mesh):

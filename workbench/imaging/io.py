@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import os
-import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -22,6 +20,7 @@ import numpy as np
 
 from workbench.errors import FormatError, InputError, PluginError
 from workbench.imaging.volume import Volume
+from workbench.outputs import atomic_path
 from workbench.registry import registry
 from workbench.types import Faces, Points, StrPath
 
@@ -49,25 +48,8 @@ def atomic_output(path: StrPath) -> Iterator[Path]:
     folder = target.parent if str(target.parent) else Path(".")
     if not folder.is_dir():
         raise InputError("the output folder does not exist", folder)
-    suffix = "".join(target.suffixes[-2:]) if target.name.lower().endswith(".gz") else target.suffix
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".tmp{suffix}", dir=folder)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
+    with atomic_path(target) as tmp:
         yield tmp
-        # mkstemp creates 0600 files: give the result the mode a plain open() would (or the old file's)
-        if target.exists():
-            mode = target.stat().st_mode & 0o7777
-        else:
-            umask = os.umask(0)
-            os.umask(umask)
-            mode = 0o666 & ~umask
-        os.chmod(tmp, mode)
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
 
 
 # --- plugin lookup ---------------------------------------------------------------------------------

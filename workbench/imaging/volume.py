@@ -144,3 +144,21 @@ def sample_voxels(data: np.ndarray, ijk: np.ndarray, fill: float = 0.0) -> Float
     c1 = c01 * (1 - ty) + c11 * ty
     out[inside] = c0 * (1 - tz) + c1 * tz
     return out
+
+
+def dice(a: np.ndarray | Volume, b: np.ndarray | Volume, label: int | None = None) -> float:
+    """Dice coefficient 2 |A n B| / (|A| + |B|) in [0, 1] of two label maps of the same shape.
+
+    a, b: (I, J, K) label arrays, or volumes (their data are compared, the grids are not checked).
+    label: compare the voxels equal to ``label``; None = all non-zero voxels. Two empty sets give 1.
+    """
+    aa = np.asarray(a.data if isinstance(a, Volume) else a)
+    bb = np.asarray(b.data if isinstance(b, Volume) else b)
+    if aa.shape != bb.shape:
+        raise InputError(f"label maps differ in shape: {aa.shape} vs {bb.shape}", "labels")
+    ma = aa != 0 if label is None else aa == label
+    mb = bb != 0 if label is None else bb == label
+    total = int(np.count_nonzero(ma)) + int(np.count_nonzero(mb))
+    if total == 0:
+        return 1.0
+    return 2.0 * int(np.count_nonzero(ma & mb)) / total

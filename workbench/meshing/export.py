@@ -5,8 +5,6 @@ Node positions are written as given (mm for meshing results, metres for FE model
 
 from __future__ import annotations
 
-import os
-import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -16,6 +14,7 @@ from workbench.errors import InputError
 from workbench.fem.mesh import CELL_TYPES, MESHIO_NAMES, Mesh
 from workbench.fem.mesh_files import load_mesh as load_mesh  # re-exported: mesh files live in the FE core
 from workbench.fem.mesh_files import save_mesh_npz as save_mesh_npz
+from workbench.outputs import atomic_path
 from workbench.types import StrPath
 
 #: FEBio element type names.
@@ -74,11 +73,6 @@ def febio_material(material: dict[str, float]) -> tuple[str, dict[str, float]]:
     return "Mooney-Rivlin", {"density": density, "c1": c["c10"], "c2": c["c01"], "k": kappa}
 
 
-def _atomic_target(path: Path) -> tuple[int, str]:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-
-
 def write_vtu(mesh: Mesh, path: StrPath, cell_data: dict[str, np.ndarray] | None = None) -> Path:
     """Write ``mesh`` as VTK XML unstructured grid; ``cell_data`` name -> (n_elements,) or (n_elements, k)."""
     import meshio
@@ -95,14 +89,9 @@ def write_vtu(mesh: Mesh, path: StrPath, cell_data: dict[str, np.ndarray] | None
         if len(values) != mesh.n_elements:
             raise InputError(f"cell data {name!r} has {len(values)} values for {mesh.n_elements} elements", name)
         cd[name] = [values[sl[t]] for t in CELL_TYPES if t in mesh.cells]
-    fd, tmp = _atomic_target(path)
-    os.close(fd)
-    try:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
         meshio.write(tmp, meshio.Mesh(mesh.nodes, blocks, cell_data=cd), file_format="vtu")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path
 
 
@@ -165,12 +154,7 @@ def write_feb(
     for name in parts:
         ET.SubElement(domains, "SolidDomain", name=name, mat="tongue")
     ET.indent(root)
-    fd, tmp = _atomic_target(path)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            ET.ElementTree(root).write(fh, encoding="ISO-8859-1", xml_declaration=True)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        ET.ElementTree(root).write(fh, encoding="ISO-8859-1", xml_declaration=True)
     return path

@@ -34,7 +34,7 @@ import scipy.ndimage as ndi
 from workbench.errors import InputError
 from workbench.fem.mesh import Mesh
 from workbench.fem.quality import quadrature_folded
-from workbench.geometry import inside_grid
+from workbench.geometry import SurfaceLocator, inside_grid
 from workbench.meshing.quality import (
     CORNERS,
     QualityRow,
@@ -222,16 +222,14 @@ def mesh_surface(
     # 5. projection of boundary nodes onto the surface, keeping every element valid, alternated with
     # 6. smart Laplacian smoothing of the inner nodes that makes room for the next projection round.
     report(0.5, "projection onto the surface")
-    import trimesh
-
-    tm = trimesh.Trimesh(v, f, process=False)
-    closest, dist, _ = trimesh.proximity.closest_point(tm, nodes[surf_nodes])
+    surface = SurfaceLocator(v, f)
+    closest, dist, _ = surface.closest(nodes[surf_nodes])
     target = nodes.copy()
     target[surf_nodes] = closest
     topo = MeshTopology(len(nodes), cells_out, order=mirror_order(nodes, box_centre[0], h))
     # on a mirror-symmetric surface (and so a symmetric mesh topology), node positions are kept symmetric:
     # the closest-point ties of nodes on the mirror plane and rounding would otherwise break it
-    partner = _mirror_partners(nodes, tm, box_centre[0], h)
+    partner = _mirror_partners(nodes, surface, box_centre[0], h)
     if partner is not None:
         target = _symmetrised(target, partner, box_centre[0])
     for _ in range(projection_rounds):
@@ -242,8 +240,6 @@ def mesh_surface(
         report(0.5 + 0.4 * (_ + 1) / projection_rounds, "projection and smoothing")
     if optimise_iterations > 0:
         # 7. quality optimisation: every node, the boundary's along the surface
-        from workbench.segmentation.geometry import SurfaceLocator
-
         report(0.9, "quality optimisation")
         locator = SurfaceLocator(v, f, k=8)
         # with keep_hexes, the nodes of the regular hexahedra stay where they are
@@ -272,16 +268,14 @@ def mesh_surface(
     return MeshingResult(mesh, table, h, stats)
 
 
-def _mirror_partners(nodes: np.ndarray, surface: Any, plane_x: float, h: float) -> np.ndarray | None:
+def _mirror_partners(nodes: np.ndarray, surface: SurfaceLocator, plane_x: float, h: float) -> np.ndarray | None:
     """(n,) mirror partner of each grid node about x = ``plane_x`` when both the surface (every mirrored
     vertex within 1e-4 ``h`` of it) and the node set are mirror-symmetric; None otherwise."""
-    import trimesh
-
     from workbench.meshing.symmetry import mirror_partners, mirror_points
 
     sv = np.asarray(surface.vertices)
     sample = sv[:: max(1, len(sv) // 4000)]
-    _, d, _ = trimesh.proximity.closest_point(surface, mirror_points(sample, plane_x))
+    _, d, _ = surface.closest(mirror_points(sample, plane_x))
     if np.max(d) > 1e-4 * h:
         return None
     return mirror_partners(nodes, plane_x, tol=1e-6 * h)

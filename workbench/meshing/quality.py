@@ -1,4 +1,4 @@
-"""Element quality for meshing: the quality table, scaled Jacobians, volumes, boundary faces.
+"""Element quality for meshing: the quality table, scaled Jacobians, volumes (boundary faces: :mod:`workbench.geometry`).
 
 The measures themselves (corner and nodal Jacobians, Jacobian ratio JR = min / max nodal Jacobian with
 the pyramid apex's Jacobian the smallest of its four edge triples, tetrahedron aspect ratio AR) are those
@@ -28,7 +28,7 @@ CORNERS = FE_CORNERS
 
 __all__ = ["CORNERS", "corner_jacobians", "nodal_jacobians", "jacobian_ratio", "scaled_jacobians",
            "tet_aspect_ratio", "tet_volumes", "element_volumes", "QualityRow", "quality_table",
-           "format_quality_table", "boundary_faces", "ELEMENT_FACES"]
+           "format_quality_table"]
 
 
 def corner_jacobians(nodes: np.ndarray, conn: np.ndarray, cell_type: str) -> FloatArray:
@@ -134,31 +134,3 @@ def format_quality_table(rows: list[QualityRow]) -> str:
     lines.append(f"{'total':<11} {sum(r.count for r in rows):>6}")
     return "\n".join(lines)
 
-
-# Faces of each element type (VTK orderings), as node-position lists.
-ELEMENT_FACES: dict[str, list[list[int]]] = {
-    "hex8": [[0, 1, 2, 3], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]],
-    "wedge6": [[0, 1, 2], [3, 4, 5], [0, 1, 4, 3], [1, 2, 5, 4], [2, 0, 3, 5]],
-    "pyr5": [[0, 1, 2, 3], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]],
-    "tet4": [[0, 1, 2], [0, 1, 3], [1, 2, 3], [2, 0, 3]],
-}
-
-
-def boundary_faces(mesh: Mesh) -> tuple[list[tuple[int, ...]], int]:
-    """Faces used by exactly one element (nodes in cyclic order), and the number used by more than two.
-
-    In a conforming mesh every inner face is shared by exactly two elements with the same nodes, so the
-    faces used once form the closed outer boundary.
-    """
-    counts: dict[tuple[int, ...], int] = {}
-    first: dict[tuple[int, ...], tuple[int, ...]] = {}
-    for t, conn in mesh.cells.items():
-        for face in ELEMENT_FACES[t]:
-            rows = conn[:, face]
-            for row, key_row in zip(rows, np.sort(rows, axis=1)):
-                key = tuple(int(v) for v in key_row)
-                counts[key] = counts.get(key, 0) + 1
-                first.setdefault(key, tuple(int(v) for v in row))
-    once = [first[k] for k, c in counts.items() if c == 1]
-    over = sum(1 for c in counts.values() if c > 2)
-    return once, over

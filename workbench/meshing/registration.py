@@ -47,19 +47,13 @@ class RegistrationResult:
 
 
 def boundary_triangles(mesh: Mesh) -> np.ndarray:
-    """(m, 3) int triangles of the mesh's outer boundary (quads split), oriented as the element faces."""
-    from workbench.meshing.quality import boundary_faces
+    """(m, 3) int outward triangles of the mesh's outer boundary (quads split in two)."""
+    from workbench.geometry import boundary_faces, triangulate_faces
 
-    once, over = boundary_faces(mesh)
+    faces, over = boundary_faces(mesh.cells)
     if over:
         raise InputError(f"the mesh is not conforming: {over} faces are shared by more than two elements", "mesh")
-    tris = []
-    for f in once:
-        if len(f) == 3:
-            tris.append(f)
-        else:
-            tris.extend([(f[0], f[1], f[2]), (f[0], f[2], f[3])])
-    return np.asarray(tris, dtype=np.int64)
+    return triangulate_faces(faces)
 
 
 def similarity_from_landmarks(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -87,22 +81,29 @@ def apply_transform(t: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def _principal_alignment(src_v, src_f, dst_v, dst_f) -> np.ndarray:
-    """Similarity aligning centroids, principal axes (the rotation nearest the identity) and volumes."""
+    """Similarity aligning centroids, principal axes (the rotation nearest the identity) and volumes.
+
+    Both shapes are measured alike: by their enclosed volume and its centre of mass when both surfaces
+    are closed and consistently oriented, else both by their vertices' mean and spread (a volume measured
+    one way and a spread the other would give a wrong scale).
+    """
     import trimesh
 
-    def frame(v, f):
-        m = trimesh.Trimesh(v, f, process=False)
-        c = m.center_mass if m.is_volume else v.mean(0)
+    meshes = (trimesh.Trimesh(src_v, src_f, process=False), trimesh.Trimesh(dst_v, dst_f, process=False))
+    solid = all(m.is_volume for m in meshes)
+
+    def frame(v, m):
+        c = m.center_mass if solid else v.mean(0)
         cov = np.cov((v - c).T)
         w, e = np.linalg.eigh(cov)
         e = e[:, ::-1]
         if np.linalg.det(e) < 0:
             e[:, 2] *= -1
-        vol = abs(m.volume) if m.is_volume else float(np.prod(np.sqrt(np.maximum(w, 1e-12))))
+        vol = abs(m.volume) if solid else float(np.prod(np.sqrt(np.maximum(w, 1e-12))))
         return c, e, vol
 
-    cs, es, vs = frame(src_v, src_f)
-    cd, ed, vd = frame(dst_v, dst_f)
+    cs, es, vs = frame(src_v, meshes[0])
+    cd, ed, vd = frame(dst_v, meshes[1])
     # principal axes have no intrinsic sign: both shapes live in the RAS+ world frame, so take the proper
     # rotation (over the sign choices) closest to the identity
     best, r = -np.inf, np.eye(3)
@@ -118,11 +119,12 @@ def _principal_alignment(src_v, src_f, dst_v, dst_f) -> np.ndarray:
 
 
 def _icp_similarity(src_pts, target, iterations: int = 20) -> np.ndarray:
-    """Similarity ICP of points to a trimesh surface; returns the (4, 4) increment."""
+    """Similarity ICP of points to a surface (:class:`~workbench.geometry.SurfaceLocator`); returns the
+    (4, 4) increment."""
     total = np.eye(4)
     p = src_pts.copy()
     for _ in range(iterations):
-        q, _, _ = target.nearest.on_surface(p)
+        q, _, _ = target.closest(p)
         t = similarity_from_landmarks(p, q)
         p = apply_transform(t, p)
         total = t @ total
@@ -175,10 +177,10 @@ def register_mesh(
     repair: run the Jacobian repair afterwards.
     progress: optional callable ``progress(fraction, message)``.
     """
-    import trimesh
+    from workbench.geometry import SurfaceLocator
 
     report = progress or (lambda frac, msg: None)
-    target = trimesh.Trimesh(np.asarray(target_vertices, float), np.asarray(target_faces, int), process=False)
+    target = SurfaceLocator(np.asarray(target_vertices, float), np.asarray(target_faces, int))
     tris = boundary_triangles(mesh)
     surf_nodes = np.unique(tris)
     x = mesh.nodes.copy()
@@ -205,7 +207,7 @@ def register_mesh(
         reg = _membrane_regulariser(lat)
         for it in range(iterations):
             ws = lat.weights(x[surf_nodes])
-            q, _, _ = target.nearest.on_surface(x[surf_nodes])  # source -> target pairs
+            q, _, _ = target.closest(x[surf_nodes])  # source -> target pairs
             # target -> source pairs: nearest boundary node of the current source
             from scipy.spatial import cKDTree
 
@@ -246,13 +248,14 @@ def _local_faces(tris: np.ndarray, surf_nodes: np.ndarray) -> np.ndarray:
 
 
 def symmetric_surface_distance(mesh: Mesh, target) -> tuple[float, float]:
-    """Mean and max of the symmetric point-to-surface distances between the mesh boundary and ``target``."""
-    import trimesh
+    """Mean and max of the symmetric point-to-surface distances between the mesh boundary and ``target``
+    (a surface with ``vertices`` (n, 3) and ``faces`` (m, 3), e.g. a trimesh, or a ``SurfaceLocator``)."""
+    from workbench.geometry import SurfaceLocator
 
     tris = boundary_triangles(mesh)
-    src = trimesh.Trimesh(mesh.nodes, tris, process=False)
-    _, d1, _ = trimesh.proximity.closest_point(target, src.vertices[np.unique(tris)])
-    _, d2, _ = trimesh.proximity.closest_point(src, target.vertices)
+    loc = target if isinstance(target, SurfaceLocator) else SurfaceLocator(target.vertices, target.faces)
+    _, d1, _ = loc.closest(mesh.nodes[np.unique(tris)])
+    _, d2, _ = SurfaceLocator(mesh.nodes, tris).closest(target.vertices)
     d = np.concatenate([d1, d2])
     return float(d.mean()), float(d.max())
 

@@ -31,8 +31,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -66,6 +64,7 @@ from workbench.muscles.transfer import (
     transfer_attachments,
     transfer_bundles,
 )
+from workbench.outputs import write_atomic
 from workbench.types import FloatArray, IntArray, StrPath
 
 log = logging.getLogger(__name__)
@@ -169,10 +168,10 @@ def prepare_target(vertices: np.ndarray, faces: np.ndarray, options: SubjectOpti
     if len(f) <= options.max_target_faces:
         return v, f, 0.0
     rv, rf = resample_surface(v, f, options.resample_mm)
-    import trimesh
+    from workbench.geometry import SurfaceLocator
 
     sub = rv[:: max(1, len(rv) // 2000)]
-    _, dev, _ = trimesh.proximity.closest_point(trimesh.Trimesh(v, f, process=False), sub)
+    _, dev, _ = SurfaceLocator(v, f).closest(sub)
     return rv, rf, float(np.mean(dev))
 
 
@@ -594,14 +593,7 @@ class SubjectModel:
         doc = {"format": FORMAT, "version": VERSION, "units": {"model": "SI (m)", "registered": "mm",
                                                               "muscles": "m", "report": "mm, s"},
                "report": self.report.to_json(), "metadata": self.metadata}
-        fd, tmp = tempfile.mkstemp(dir=out, prefix=".subject.json.")
-        try:
-            with os.fdopen(fd, "w") as fh:
-                json.dump(doc, fh, indent=1)
-            os.replace(tmp, out / "subject.json")
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        write_atomic(out / "subject.json", json.dumps(doc, indent=1).encode())
         return out
 
     @classmethod
@@ -846,7 +838,7 @@ def assemble(
     scale = float(np.cbrt(np.linalg.det(similarity[:3, :3])))
     bodies = tuple(_map_body(b, sim_m, scale) for b in generic.bodies)
     jaw = tuple(replace(m, origin=apply_transform(sim_m, m.origin[None])[0], insertion=apply_transform(sim_m, m.insertion[None])[0],
-                        opt_length=m.opt_length * scale, max_length=m.max_length * scale) for m in generic.jaw_muscles)
+                        lopt=m.lopt * scale, lmax=m.lmax * scale) for m in generic.jaw_muscles)
     tmj = None
     if generic.tmj is not None:
         tmj = TMJSpec(generic.tmj.body, apply_transform(sim_m, generic.tmj.condyles), generic.tmj.travel * scale,

@@ -23,14 +23,13 @@ state: bit for bit under the same environment, within a stated tolerance under a
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from workbench.errors import FormatError
+from workbench.outputs import write_atomic
 from workbench.sessions.environment import StateArray, StateCheck
 from workbench.sessions.versions import CURRENT_VERSION, FORMAT, migrate
 from workbench.types import StrPath
@@ -137,18 +136,4 @@ def save_session_file(session: SessionFile, path: StrPath) -> Path:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     text = dump_session(session)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, p)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return p
+    return write_atomic(p, text.encode("utf-8"))

@@ -11,10 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import SimpleITK as sitk
 
-from workbench.errors import MissingDependencyError
 from workbench.imaging.sitk import to_sitk
-from workbench.imaging.volume import Volume
+from workbench.imaging.volume import Volume, dice
 
 
 @dataclass(frozen=True)
@@ -27,25 +27,12 @@ class AtlasResult:
     identity_dice: float
 
 
-def dice(a: np.ndarray, b: np.ndarray) -> float:
-    """Dice coefficient 2|A n B| / (|A| + |B|) of two label arrays (nonzero = inside), 0..1."""
-    a = np.asarray(a) > 0
-    b = np.asarray(b) > 0
-    total = int(a.sum()) + int(b.sum())
-    return 1.0 if total == 0 else 2.0 * int(np.logical_and(a, b).sum()) / total
-
-
 def register_labels(source_image: Volume, source_labels: Volume, target_image: Volume,
                     target_labels: Volume | None = None, *, bspline_mesh: int = 5,
                     iterations: int = 60, sampling: float = 0.1, seed: int = 1) -> AtlasResult:
     """Registers ``source_image`` to ``target_image`` (affine, then B-spline with ``bspline_mesh`` control
     cells per axis; Mattes MI with ``sampling`` of the voxels, drawn with ``seed``; SimpleITK reads a seed
     of 0 as "from the wall clock") and warps ``source_labels`` (nearest neighbour)."""
-    try:
-        import SimpleITK as sitk
-    except ImportError as exc:  # pragma: no cover
-        raise MissingDependencyError("the atlas baseline needs SimpleITK (pip install SimpleITK)") from exc
-
     fixed = to_sitk(target_image)
     moving = to_sitk(source_image)
     labels = to_sitk(source_labels, np.uint8)
