@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 
 from workbench.errors import FormatError, InputError
+from workbench.geometry import rasterize_surface
 from workbench.imaging.io import read_surface, read_volume
 from workbench.imaging.phantom import cohort as cohort_mod
 from workbench.imaging.phantom import load_cohort, write_cohort
-from workbench.imaging.phantom.atlas import dice
-from workbench.imaging.phantom.surface import is_closed_outward, rasterize
+from workbench.imaging.phantom.surface import is_closed_outward
+from workbench.imaging.volume import dice
 
 FAST = {"spacing": 3.0, "recon_iterations": 1}
 
@@ -47,7 +48,7 @@ def test_layout_and_contents(two: Path) -> None:
         assert img.data.dtype == np.float32 and lab.data.dtype == np.uint8
         np.testing.assert_allclose(img.affine, lab.affine)
         assert is_closed_outward(v, f)
-        assert dice(rasterize(v, f, lab.shape, lab.affine), lab.data) >= 0.99
+        assert dice(rasterize_surface(v, f, lab.affine, lab.shape), lab.data) >= 0.99
         desc = e.load_description()
         assert desc["id"] == e.id and desc["group"] == e.group
 

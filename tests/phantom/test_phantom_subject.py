@@ -8,10 +8,11 @@ import trimesh
 from scipy import ndimage
 
 from workbench.errors import InputError
+from workbench.geometry import rasterize_surface
 from workbench.imaging.phantom import generate_subject
 from workbench.imaging.phantom.anatomy import TISSUE_CODES
-from workbench.imaging.phantom.atlas import dice
-from workbench.imaging.phantom.surface import is_closed_outward, rasterize
+from workbench.imaging.phantom.surface import is_closed_outward
+from workbench.imaging.volume import dice
 
 
 def test_surface_is_watertight_with_outward_normals(small_subject) -> None:
@@ -32,7 +33,7 @@ def test_surface_is_watertight_with_outward_normals(small_subject) -> None:
 def test_labels_match_the_rasterised_surface(small_subject) -> None:
     lab = small_subject.labels
     assert lab.data.dtype == np.uint8 and set(np.unique(lab.data)) == {0, 1}
-    raster = rasterize(small_subject.tongue_vertices, small_subject.tongue_faces, lab.shape, lab.affine)
+    raster = rasterize_surface(small_subject.tongue_vertices, small_subject.tongue_faces, lab.affine, lab.shape)
     assert dice(raster, lab.data) >= 0.99
     # the surface's volume agrees with the voxel count of its label
     vol = trimesh.Trimesh(small_subject.tongue_vertices, small_subject.tongue_faces, process=False).volume
@@ -59,7 +60,7 @@ def _winding_number(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray)
 def test_rasteriser_agrees_with_the_winding_number(small_subject) -> None:
     v, f = small_subject.tongue_vertices, small_subject.tongue_faces
     lab = small_subject.labels
-    raster = rasterize(v, f, lab.shape, lab.affine)
+    raster = rasterize_surface(v, f, lab.affine, lab.shape)
     near = np.argwhere(ndimage.binary_dilation(raster, iterations=2) & ~ndimage.binary_erosion(raster, iterations=2))
     rng = np.random.default_rng(0)
     pick = near[rng.choice(len(near), size=min(150, len(near)), replace=False)]

@@ -12,7 +12,7 @@ from workbench.segmentation import metrics as M
 from workbench.segmentation.synthetic import blob_pair
 from workbench.sessions import replay
 
-SMALL = ["--clusters", "40", "--radius-mm", "4", "--profile-length", "20", "--search-range", "3"]
+SMALL = ["--preset", "thesis", "--clusters", "40", "--radius-mm", "4", "--profile-length", "20", "--search-range", "3"]
 
 
 @pytest.fixture(scope="module")
@@ -213,3 +213,34 @@ def test_run_one_with_training_images_builds_and_reuses_the_appearance_model(fil
     # without training images the run falls back to the source's own profiles
     plain = run_one({**task, "training_images": [], "session_out": None})
     assert plain["before_dice"] != first["before_dice"]
+
+
+def test_segment_defaults_are_the_validated_preset(files, capsys):
+    """Without flags `workbench segment` runs the validated preset: the global start, the preset's engine
+    settings (no prior: the source's own shape and profiles) and iteration caps; `--preset thesis` gives
+    the EngineParams field defaults and no prealignment. Both segment the pair."""
+    from workbench.segmentation import EngineParams
+    from workbench.segmentation.params import PRESET_ITERATIONS, preset_params
+
+    d, _, _ = files
+    runs = {}
+    for preset in ("validated", "thesis"):
+        out = d / f"out_{preset}"
+        argv = ["segment", "--source-image", str(d / "src.nii.gz"), "--source-surface", str(d / "src.ply"),
+                "--target", str(d / "tgt.nii.gz"), "--out", str(out), "--n-vertices", "642",
+                "--ground-truth", str(d / "tgt.ply")]
+        assert main(argv + (["--preset", "thesis"] if preset == "thesis" else [])) == 0
+        text = capsys.readouterr().out
+        runs[preset] = (json.loads((out / "session.json").read_text()), float(text.split("Dice ")[1].split(" %")[0]))
+    doc, dice = runs["validated"]
+    names = [c["name"] for c in doc["commands"]]
+    assert doc["commands"][0]["name"] == "prealign" and doc["commands"][0]["args"]["method"] == "global"
+    assert EngineParams.from_dict(doc["setup"]["params"]) == preset_params("validated", prior=False)
+    runs_iter = [c["args"] for c in doc["commands"] if c["name"] in ("run", "converge")]
+    assert runs_iter[0].get("iterations", runs_iter[0].get("max_iterations")) == PRESET_ITERATIONS["validated"][
+        "init_iterations"]
+    assert dice > 90.0, dice  # measured 93.3 %
+    tdoc, tdice = runs["thesis"]
+    assert "prealign" not in [c["name"] for c in tdoc["commands"]]
+    assert EngineParams.from_dict(tdoc["setup"]["params"]) == EngineParams()
+    assert tdice > 85.0 and names != [c["name"] for c in tdoc["commands"]]

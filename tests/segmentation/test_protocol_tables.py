@@ -138,10 +138,9 @@ def test_protocol_params_carry_the_protocol_settings_with_or_without_a_prior():
     for name, value in P.PROTOCOL_ENGINE.items():
         assert getattr(with_prior, name) == value, name
     bare = P.protocol_params(prior=False)
-    assert bare.prior_blend == 0.0 and bare.appearance == "source" and bare.template == "source"
+    assert bare.appearance == "source" and bare.template == "source" and bare.prior_fallback == "template"
     # everything else as with the prior, and different from the engine's (thesis) defaults
-    assert bare.updated(prior_blend=with_prior.prior_blend, appearance=with_prior.appearance,
-                        template=with_prior.template) == with_prior
+    assert bare.updated(appearance=with_prior.appearance, template=with_prior.template) == with_prior
     assert bare.clusters != EngineParams().clusters and bare.profile_length != EngineParams().profile_length
 
 

@@ -45,3 +45,34 @@ def test_torus_cannot_be_remeshed_radially():
     t = trimesh.creation.torus(20.0, 5.0)
     with pytest.raises(InputError, match="star-shaped"):
         remesh(np.asarray(t.vertices), np.asarray(t.faces), 500)
+
+
+def test_folded_triangles_are_untangled_on_the_surface():
+    """Where the radial projection grazes a surface that is not quite star-shaped, a few remeshed
+    triangles fold. Folds made by hand (two neighbouring vertices swapped, at three places of an
+    ellipsoid's remeshed surface) are untangled: no face folded, the vertices back on the ellipsoid."""
+    from workbench.segmentation import remesh as R
+    from workbench.segmentation.geometry import SurfaceLocator
+
+    v, f = sphere_mesh(5000)
+    axes = np.array([30.0, 20.0, 15.0])
+    v = v * axes
+    x, sf = remesh(v, f, 1002)
+    loc = SurfaceLocator(v, f)
+    lap = R._umbrella(1002, sf)
+    assert not R._folded(x, sf, v, f, loc).any()
+    tangled = x.copy()
+    for a in (10, 400, 800):
+        b = sf[np.nonzero((sf == a).any(axis=1))[0][0]]
+        b = int(b[b != a][0])
+        tangled[[a, b]] = tangled[[b, a]]
+    assert R._folded(tangled, sf, v, f, loc).sum() >= 6
+    out, bad = R._repair_folds(tangled, sf, lap, v, f, loc)
+    assert not bad.any()
+    rho = np.linalg.norm(out / axes, axis=1)
+    assert np.all(np.abs(rho - 1) < 0.01)
+    # only the neighbourhoods of the folds moved
+    moved = np.linalg.norm(out - x, axis=1) > 1e-9
+    assert moved.sum() < 0.2 * x.shape[0]
+
+

@@ -36,10 +36,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--skip-cohort", action="store_true")
     args = ap.parse_args(list(argv or []))
 
+    from workbench.geometry import rasterize_surface
     from workbench.imaging.phantom import generate_subject, load_cohort, write_cohort
-    from workbench.imaging.phantom.atlas import dice, register_labels
+    from workbench.imaging.phantom.atlas import register_labels
     from workbench.imaging.phantom.cohort import subject_ids, subject_seed
-    from workbench.imaging.phantom.surface import is_closed_outward, rasterize
+    from workbench.imaging.phantom.surface import is_closed_outward
+    from workbench.imaging.volume import dice
 
     times = []
     subject = None
@@ -52,7 +54,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cpu_times.append(time.process_time() - c0)
     assert subject is not None
     lab = subject.labels
-    d = dice(rasterize(subject.tongue_vertices, subject.tongue_faces, lab.shape, lab.affine), lab.data)
+    d = dice(rasterize_surface(subject.tongue_vertices, subject.tongue_faces, lab.affine, lab.shape), lab.data)
     print(f"single subject ({'x'.join(map(str, lab.shape))} voxels of {lab.spacing[0]:.2f} mm): "
           f"median {statistics.median(times):.2f} s wall, {statistics.median(cpu_times):.2f} s CPU over "
           f"{len(times)} runs")

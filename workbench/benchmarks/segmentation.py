@@ -20,8 +20,12 @@ from typing import Any
 
 import numpy as np
 
+#: iterations a gesture may take to converge (as the protocol's simulated expert, PROTOCOL_ITERATIONS)
+GESTURE_ITERATIONS = 40
 
-def _case(args: argparse.Namespace) -> tuple[Any, Any, Any]:
+
+def _case(args: argparse.Namespace) -> tuple[Any, Any, Any, Any]:
+    """(source model, target volume, description, the target's true surface (vertices, faces) mm)."""
     from workbench.segmentation.source import SourceModel
 
     if args.cohort:
@@ -30,6 +34,8 @@ def _case(args: argparse.Namespace) -> tuple[Any, Any, Any]:
 
         entries = load_cohort(args.cohort)
         s, t = entries[0], entries[1]
+        tv, tf = read_surface(t.surface)
+        truth = (np.asarray(tv, dtype=np.float64), np.asarray(tf, dtype=np.int64))
         v, f = read_surface(s.surface)
         src = SourceModel(read_volume(s.image), np.asarray(v), np.asarray(f), n_vertices=2502)
         name = f"cohort {s.id} -> {t.id}"
@@ -50,12 +56,12 @@ def _case(args: argparse.Namespace) -> tuple[Any, Any, Any]:
                                     appearance=settings, size_from=[e.group == s.group for e in members])
             name += (f"; shape prior and appearance model of {len(train) + 1} subjects "
                      f"({src.prior.modes.shape[0]} modes) built in {time.perf_counter() - t0:.1f} s")
-            return src, target, name
-        return src, read_volume(t.image), name
+            return src, target, name, truth
+        return src, read_volume(t.image), name, truth
     from workbench.segmentation.synthetic import blob_pair
 
     a, b = blob_pair(0, size="bench")
-    return SourceModel(a.image, a.vertices, a.faces), b.image, "synthetic blob pair 256x256x200"
+    return SourceModel(a.image, a.vertices, a.faces), b.image, "synthetic blob pair 256x256x200", (b.vertices, b.faces)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,12 +73,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--iterations", type=int, default=60, help="iterations per rate measurement")
     p.add_argument("--json", action="store_true", help="print the figures as JSON too")
+    p.add_argument("--gestures", type=int, default=5,
+                   help="after each automatic registration, the simulated expert's gestures timed one by one [5]")
     p.add_argument("--protocol", action="store_true",
                    help="the protocol's engine settings and automatic sequence instead of the thesis defaults")
     args = p.parse_args(argv)
     out = sys.stdout
     t0 = time.perf_counter()
-    src, target, name = _case(args)
+    src, target, name, truth = _case(args)
     out.write(f"case: {name}; target {target.shape} voxels, {src.vertices.shape[0]} vertices "
               f"(prepared in {time.perf_counter() - t0:.1f} s)\n")
     if args.protocol:
@@ -88,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     start_cpu: list[float] = []
     setup: list[float] = []
     iters: list[int] = []
+    gesture_s: list[float] = []
+    gesture_iters: list[int] = []
     for _ in range(args.repeats):
         t1 = time.perf_counter()
         model = SegmentationModel(src, target, params)
@@ -115,6 +125,18 @@ def main(argv: list[str] | None = None) -> int:
         conv.append(time.perf_counter() - t3)
         conv_cpu.append(time.process_time() - c3)
         iters.append(n)
+        if args.gestures > 0:
+            from workbench.segmentation.oracle import Oracle
+
+            oracle = Oracle(truth[0], truth[1], target, budget=args.gestures)
+            for _g in range(args.gestures):
+                c = oracle.next_drag(m2.vertices)
+                if c is None or c.start is None:
+                    break
+                t4 = time.perf_counter()
+                m2.add_drag(c.start, c.point)
+                gesture_iters.append(m2.converge(max_iterations=GESTURE_ITERATIONS))
+                gesture_s.append(time.perf_counter() - t4)
     fig = {
         "iterations_per_second_median": float(np.median(rates)),
         "iterations_per_second_all": [round(r, 1) for r in rates],
@@ -139,6 +161,19 @@ def main(argv: list[str] | None = None) -> int:
         fig["start_cpu_seconds_median"] = float(np.median(start_cpu))
         out.write(f"  of which the automatic start ({PROTOCOL_PREALIGN}): median {fig['start_seconds_median']:.2f} s "
                   f"(CPU {fig['start_cpu_seconds_median']:.2f} s)\n")
+    if gesture_s:
+        fig["gesture_seconds_median"] = float(np.median(gesture_s))
+        fig["gesture_seconds_max"] = float(np.max(gesture_s))
+        fig["gesture_iterations_median"] = float(np.median(gesture_iters))
+        fig["gestures_timed"] = len(gesture_s)
+        out.write(f"a gesture of the simulated expert (a drag to the true boundary) converged: median "
+                  f"{fig['gesture_seconds_median']:.2f} s, at most {fig['gesture_seconds_max']:.2f} s, "
+                  f"{fig['gesture_iterations_median']:.0f} iterations (of at most {GESTURE_ITERATIONS}; "
+                  f"{len(gesture_s)} gestures); target <= 1 s\n")
+    elif args.gestures > 0:
+        out.write("no gesture timed: the simulated expert found nothing to repair after the automatic stage\n")
+    out.write("targets: >= 60 iterations/s, automatic segmentation <= 10 s (start included), a gesture "
+              "converged <= 1 s\n")
     if args.json:
         out.write(json.dumps(fig) + "\n")
     return 0

@@ -15,19 +15,37 @@ from workbench.segmentation.params import EngineParams
 
 
 def _add_engine_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("engine parameters (defaults in brackets)")
+    from workbench.segmentation.params import preset_params
+
+    g = p.add_argument_group("engine parameters (each overrides --preset; in brackets the validated preset's "
+                             "value without a prior, then the thesis preset's)")
     d = EngineParams()
+    v = preset_params("validated")
     for f in fields(EngineParams):
         default = getattr(d, f.name)
         kind: Any = type(default) if default is not None else float
         g.add_argument(f"--{f.name.replace('_', '-')}", dest=f"engine_{f.name}", type=kind, default=None,
-                       help=f"[{default}]")
+                       help=f"[{getattr(v, f.name)}; thesis {default}]")
 
 
-def _engine_from_args(args: argparse.Namespace) -> EngineParams:
+def _engine_from_args(args: argparse.Namespace, prior: bool = False) -> EngineParams:
+    """The engine parameters of ``--preset`` (with or without a shape prior) and the flags given on top."""
+    from workbench.segmentation.params import preset_params
+
     vals = {f.name: getattr(args, f"engine_{f.name}") for f in fields(EngineParams)
             if getattr(args, f"engine_{f.name}") is not None}
-    return EngineParams(**vals)
+    return preset_params(getattr(args, "preset", "thesis"), prior=prior, **vals)
+
+
+def _resolve_preset(args: argparse.Namespace) -> None:
+    """Fills ``--prealign``, ``--init-iterations`` and ``--deform-iterations`` left unset from ``--preset``."""
+    from workbench.segmentation.params import PRESET_ITERATIONS, PRESET_PREALIGN
+
+    if args.prealign is None:
+        args.prealign = PRESET_PREALIGN[args.preset]
+    for name, value in PRESET_ITERATIONS[args.preset].items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
 
 
 def _read_clicks(path: str) -> list[Any]:
@@ -107,7 +125,8 @@ def cmd_segment(args: argparse.Namespace) -> int:
     from workbench.segmentation.source import SourceModel
 
     # everything that can be checked is checked before the registration runs
-    params = _engine_from_args(args)
+    _resolve_preset(args)
+    params = _engine_from_args(args, prior=bool(args.prior))
     clicks = _read_clicks(args.clicks) if args.clicks else []
     surface_name = f"surface.{args.surface_format}"
     dest = output_folder(args.out, [surface_name, "labels.nii.gz", "session.json"], force=args.force,
@@ -128,6 +147,9 @@ def cmd_segment(args: argparse.Namespace) -> int:
         source.prior = ShapePrior.load(args.prior)
         source.check_prior(source.prior)
         inputs["prior"] = {"path": str(Path(args.prior).resolve())}
+        if source.prior.appearance is None and params.appearance == "model" and args.engine_appearance is None:
+            # a prior without an appearance model (built without --images): the source's own profiles
+            params = params.updated(appearance="source")
         if params.prior_blend == 0:
             print("note: --prior given but --prior-blend is 0, so the prior has no effect")
     model = SegmentationModel(source, target, params, inputs=inputs)
@@ -283,12 +305,18 @@ def register(subparsers: Any) -> None:
                    '{"outside": [..]} or {"inside": [..]}')
     p.add_argument("--ground-truth", help="label map or surface of the target, to print Dice and MHD")
     p.add_argument("--n-vertices", type=int, default=2502, help="remesh the source surface to this many vertices")
-    p.add_argument("--init-iterations", type=int, default=150)
-    p.add_argument("--prealign", choices=("none", "translation", "rigid", "similarity", "global"), default="none",
+    p.add_argument("--preset", choices=("validated", "thesis"), default="validated",
+                   help="settings: validated (chosen on the development cohort and reported on cohorts never "
+                        "tuned on; the global start, the region measure) or thesis (the thesis' own values, "
+                        "the template starting where the source surface lies) [validated]")
+    p.add_argument("--init-iterations", type=int, default=None, help="[validated 60; thesis 150]")
+    p.add_argument("--prealign", choices=("none", "translation", "rigid", "similarity", "global"), default=None,
                    help="coarse alignment before the initialisation mode: none (the surface starts where it lies "
                         "in the source image), translation (image correlation), rigid or similarity (mutual "
-                        "information around the tongue; similarity adds a uniform scale)")
-    p.add_argument("--deform-iterations", type=int, default=None, help="[max-iterations]")
+                        "information around the tongue; similarity adds a uniform scale), global (searches "
+                        "rotations and positions over the whole target; no shared frame assumed) "
+                        "[validated global; thesis none]")
+    p.add_argument("--deform-iterations", type=int, default=None, help="[validated 150; thesis max-iterations]")
     p.add_argument("--click-iterations", type=int, default=100)
     p.add_argument("--surface-format", choices=["ply", "stl", "obj"], default="ply")
     p.add_argument("--prior", help="statistical shape prior (.npz from `workbench shape-prior`) built on this "

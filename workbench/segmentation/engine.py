@@ -30,6 +30,7 @@ from workbench.imaging.volume import Volume
 from workbench.segmentation import profiles as pr
 from workbench.segmentation.clusters import Clusters, build_clusters, fit_goals, single_cluster
 from workbench.segmentation.params import EngineParams
+from workbench.segmentation.shape_prior import ShapePrior
 from workbench.segmentation.source import SourceModel
 from workbench.sessions.checksums import array_sha256, volume_sha256
 from workbench.sessions.commands import CommandModel, CommandSpec, NoArgs
@@ -248,6 +249,7 @@ class SegmentationModel(CommandModel):
         self._p99: dict[int, float] = {}  # 99th percentile per cached feature array
         self._refcache: dict[tuple[Any, ...], tuple[FloatArray, np.ndarray]] = {}
         self._clustercache: dict[tuple[Any, ...], Clusters] = {}
+        self._priorcache: dict[tuple[Any, ...], ShapePrior] = {}
         self._last_scores: FloatArray | None = None
         self._init_commands()
         self._check_params(self.params)
@@ -562,7 +564,7 @@ class SegmentationModel(CommandModel):
             whole = self._clustercache.setdefault(("init",), single_cluster(x.shape[0]))
             g_all, _, _ = fit_goals(whole, y, self._xr, weights, scaling=p.init_transform == "similarity")
             goals = (1.0 - p.global_blend) * goals + p.global_blend * g_all
-        if self._mode == "deform" and p.prior_blend > 0 and self.source.prior is not None:
+        if self._mode == "deform" and p.prior_blend > 0 and self._shape_prior() is not None:
             # the statistical shape model's closest shape (pose + bounded modes), clicks weighted as in the fits
             treated = self._click_free(x) if p.prior_outlier_mm > 0 else None
             goals = self._prior_goals(goals, y, scores, weights, p.prior_blend, treated)
@@ -583,6 +585,18 @@ class SegmentationModel(CommandModel):
         })
         if len(self.history) > 20000:
             del self.history[:10000]
+
+    def _shape_prior(self) -> ShapePrior | None:
+        """The source's statistical shape prior; without one, with ``prior_fallback="template"``, the
+        template as a shape model of no modes (its fit: the template under a similarity pose); else None."""
+        if self.source.prior is not None:
+            return self.source.prior
+        if self.params.prior_fallback != "template":
+            return None
+        key = ("template_prior",)
+        if key not in self._priorcache:
+            self._priorcache[key] = ShapePrior(self._rest.copy(), np.zeros((0, self._rest.size)), np.zeros(0))
+        return self._priorcache[key]
 
     def _click_free(self, x: FloatArray) -> FloatArray | None:
         """(n,) in [0, 1]: 0 at the vertices of the springs (and of the drags and outside / inside points)
@@ -622,7 +636,8 @@ class SegmentationModel(CommandModel):
         strong its edge. ``treated`` (n,) in [0, 1] scales both per vertex (0 near the expert's clicks,
         whose word beats the statistics; None = 1 everywhere).
         """
-        assert self.source.prior is not None
+        prior = self._shape_prior()
+        assert prior is not None
         n = y.shape[0]
         if scores.size:
             finite = np.where(np.isfinite(scores), scores, -np.inf)
@@ -631,7 +646,7 @@ class SegmentationModel(CommandModel):
             ev = np.zeros(n)
         w = (1.0 if self.params.prior_fit == "uniform" else PRIOR_EVIDENCE_FLOOR + ev) * (
             np.ones(n) if weights is None else weights)
-        g_prior = self.source.prior.fit(y, w)
+        g_prior = prior.fit(y, w)
         wb = blend * (1.0 - ev)
         c = self.params.prior_outlier_mm
         if c > 0:
@@ -640,7 +655,7 @@ class SegmentationModel(CommandModel):
             treat = np.ones(n) if treated is None else treated
             for _ in range(PRIOR_OUTLIER_REFITS):
                 u = np.clip(self._outward_distances(y, g_prior) / c, 0.0, 1.0)
-                g_prior = self.source.prior.fit(y, w * (1.0 - treat * (1.0 - (1.0 - u * u) ** 2)) + 1e-12)
+                g_prior = prior.fit(y, w * (1.0 - treat * (1.0 - (1.0 - u * u) ** 2)) + 1e-12)
             u = np.clip(self._outward_distances(y, g_prior) / c, 0.0, 1.0)
             wb = blend * np.maximum(1.0 - ev, treat * u * u)
         return (1.0 - wb[:, None]) * goals + wb[:, None] * g_prior  # type: ignore[no-any-return]
@@ -791,7 +806,7 @@ class SegmentationModel(CommandModel):
                 del params[late]
         for late, default in (("appearance", "source"), ("template", "source"), ("prior_fit", "evidence"),
                               ("region_interior_from_mm", 2.0), ("region_interior_to_mm", 8.0),
-                              ("gesture_radius_mm", 12.0), ("side_margin_mm", 1.0)):
+                              ("gesture_radius_mm", 12.0), ("side_margin_mm", 1.0), ("prior_fallback", "none")):
             if params.get(late) == default:
                 del params[late]
         state: dict[str, Any] = {

@@ -5,80 +5,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from workbench.geometry import SurfaceLocator as SurfaceLocator  # the closest-point kernels, re-exported
+from workbench.geometry import closest_point_on_triangles as closest_point_on_triangles
 from workbench.types import FloatArray, IntArray
-
-
-def closest_point_on_triangles(p: FloatArray, a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
-    """Closest point to each ``p`` on the triangle (a, b, c); all arrays (..., 3), result (..., 3).
-
-    Region tests on the barycentric coordinates (vertex, edge and face regions of the triangle).
-    """
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = np.einsum("...i,...i->...", ab, ap)
-    d2 = np.einsum("...i,...i->...", ac, ap)
-    bp = p - b
-    d3 = np.einsum("...i,...i->...", ab, bp)
-    d4 = np.einsum("...i,...i->...", ac, bp)
-    cp = p - c
-    d5 = np.einsum("...i,...i->...", ab, cp)
-    d6 = np.einsum("...i,...i->...", ac, cp)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    with np.errstate(invalid="ignore", divide="ignore"):
-        denom = va + vb + vc
-        v_face = vb / denom
-        w_face = vc / denom
-        t_ab = d1 / (d1 - d3)
-        t_ac = d2 / (d2 - d6)
-        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-    out = a + v_face[..., None] * ab + w_face[..., None] * ac
-    # edge BC
-    m = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
-    out = np.where(m[..., None], b + t_bc[..., None] * (c - b), out)
-    # edge AC
-    m = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
-    out = np.where(m[..., None], a + t_ac[..., None] * ac, out)
-    # edge AB
-    m = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
-    out = np.where(m[..., None], a + t_ab[..., None] * ab, out)
-    # vertices
-    m = (d6 >= 0) & (d5 <= d6)
-    out = np.where(m[..., None], c, out)
-    m = (d3 >= 0) & (d4 <= d3)
-    out = np.where(m[..., None], b, out)
-    m = (d1 <= 0) & (d2 <= 0)
-    out = np.where(m[..., None], a, out)
-    return out
-
-
-class SurfaceLocator:
-    """Closest points on a fixed triangle surface.
-
-    Candidates are the ``k`` triangles whose centroids are nearest to the query, refined by the exact
-    point-triangle distance; with near-uniform meshes this finds the true closest point.
-    """
-
-    def __init__(self, vertices: FloatArray, faces: IntArray, k: int = 16) -> None:
-        self.vertices = np.asarray(vertices, dtype=np.float64)
-        self.faces = np.asarray(faces, dtype=np.int64)
-        self.tri = self.vertices[self.faces]  # (m, 3, 3)
-        self.tree = cKDTree(self.tri.mean(axis=1))
-        self.k = int(min(k, self.faces.shape[0]))
-
-    def closest(self, points: FloatArray) -> tuple[FloatArray, FloatArray, IntArray]:
-        """points (n, 3) -> closest points (n, 3), distances (n,) mm, triangle index (n,)."""
-        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        _, idx = self.tree.query(p, k=self.k)
-        idx = np.asarray(idx).reshape(p.shape[0], -1)
-        t = self.tri[idx]  # (n, k, 3, 3)
-        q = closest_point_on_triangles(p[:, None, :], t[:, :, 0], t[:, :, 1], t[:, :, 2])
-        d = np.linalg.norm(q - p[:, None, :], axis=2)
-        best = np.argmin(d, axis=1)
-        rows = np.arange(p.shape[0])
-        return q[rows, best], d[rows, best], idx[rows, best]
 
 
 def ray_hits(origin: FloatArray, directions: FloatArray, vertices: FloatArray, faces: IntArray,

@@ -5,16 +5,17 @@ slice thickness, another contrast).
 Two stages, both on the images only (no assumption about either world frame):
 
 1. **Search** (:func:`similarity_search`): both images are blurred and resampled onto world-axis grids
-   of ``search_mm`` voxels (4 mm). Around the source tongue a ball (the tongue's radius plus a margin)
-   of two contrast-tolerant features (the normalised intensity and the gradient magnitude) is rotated
-   and scaled for every candidate of a lattice of rotations (about each axis) and scales; for each
-   candidate the masked normalised cross-correlation with the target at *every* translation of the
-   target grid comes from FFTs (the ball's statistics do not depend on the rotation, so only one
-   correlation per candidate and feature is needed). The best few distinct poses are kept.
+   of ``search_mm`` voxels (6 mm). The source tongue and a thin shell around it (its own shape, rotated
+   and scaled with each candidate: the tongue and its boundary are what one head shares with another,
+   the tissue farther around is not), in two contrast-tolerant features (the normalised intensity and
+   the gradient magnitude), is tried for every candidate of a lattice of rotations (about each axis)
+   and scales; for each candidate the masked normalised cross-correlation with the target at *every*
+   translation of the target grid comes from FFTs. The best few distinct poses are kept. (A ball
+   around the tongue, whose statistics do not depend on the rotation, is the cheaper option.)
 2. **Refinement** (:func:`refine_similarity`): each kept pose starts a similarity (rotation, translation,
    uniform scale) registration by Mattes mutual information (which tolerates other contrasts) with the
-   source around its tongue as the fixed image, so every candidate is scored on the same samples; the
-   best final metric wins.
+   source tongue and a few millimetres around it as the fixed image, so every candidate is scored on
+   the same samples; the best final metric wins.
 
 :func:`global_start` runs both and returns the (4, 4) source-to-target matrix (RAS mm). Deterministic:
 the refinement samples on a fixed seed and runs on one thread.
@@ -38,6 +39,14 @@ from workbench.types import FloatArray
 SEARCH_MM = 6.0
 SEARCH_ANGLES_DEG = (-24.0, -12.0, 0.0, 12.0, 24.0)
 SEARCH_SCALES = (1.0,)
+#: the search correlates the tongue and a shell of this thickness (mm) around it (None: the ball)
+SEARCH_SHELL_MM: float | None = 3.0
+#: margin (mm) around the source tongue of the refinement's mask. The tissue farther around differs
+#: from head to head. Chosen with the shell on two development sets (the project's hard cohort, seed 0,
+#: 6 pairs, and a second generator's subjects 0-2 with two sources): Dice after the start alone, mean
+#: (worst) 75.3 (65.4) and 72.2 (64.3) % against 77.7 (72.8) and 54.9 (26.2) % with the ball and a
+#: 12 mm margin)
+REFINE_MARGIN_MM = 4.0
 #: grid spacing (mm) of the refinement's images (its levels: twice and once this)
 REFINE_MM = 2.0
 #: margin (mm) of the search's ball around the source tongue and of the refinement's mask
@@ -154,10 +163,24 @@ def _correlate(fa: np.ndarray, kernel: np.ndarray, shape: tuple[int, ...]) -> np
     return sfft.irfftn(fa * np.conj(fk), shape, workers=-1)
 
 
+def _tongue_mask(grid: _Grid, vertices: FloatArray, faces: np.ndarray, shell_mm: float) -> np.ndarray:
+    """(I, J, K) float32 on ``grid``: 1 inside the surface or within ``shell_mm`` of it, else 0."""
+    from workbench.segmentation.metrics import rasterize
+
+    like = _grid_volume(np.zeros(grid.inside.shape, dtype=np.float32), grid.origin, grid.h)
+    inside = np.asarray(rasterize(vertices, faces, like).data) > 0
+    if not inside.any():  # a surface thinner than the grid: its vertices' voxels
+        ijk = np.clip(np.rint((vertices - grid.origin) / grid.h).astype(int), 0, np.array(inside.shape) - 1)
+        inside[tuple(ijk.T)] = True
+    out = ndi.distance_transform_edt(~inside) * grid.h <= shell_mm
+    return out.astype(np.float32)  # type: ignore[no-any-return]
+
+
 def similarity_search(source: Volume, vertices: FloatArray, target: Volume, *, search_mm: float = SEARCH_MM,
                       angles_deg: tuple[float, ...] = SEARCH_ANGLES_DEG, scales: tuple[float, ...] = SEARCH_SCALES,
                       margin_mm: float = BALL_MARGIN_MM, keep: int = 3,
-                      min_separation_mm: float = 10.0) -> list[Candidate]:
+                      min_separation_mm: float = 10.0, faces: np.ndarray | None = None,
+                      shell_mm: float | None = None) -> list[Candidate]:
     """The ``keep`` best distinct poses of the source tongue in the target (best first).
 
     source, target: the images; vertices (n, 3) mm: the source tongue where it lies in ``source``.
@@ -165,6 +188,11 @@ def similarity_search(source: Volume, vertices: FloatArray, target: Volume, *, s
     is tried at every translation of the target's ``search_mm`` grid; the score is the mean over the two
     features of the masked normalised cross-correlation over a ball of the tongue's radius plus
     ``margin_mm``. Two kept poses lie ``min_separation_mm`` apart or differ in rotation or scale.
+
+    With ``faces`` (m, 3) and ``shell_mm``, the correlation runs over the tongue itself and a shell of
+    ``shell_mm`` around it (rotated and scaled with each candidate) instead of the ball: the tongue and
+    its boundary are what one subject's image shares with another's, while the tissue farther around
+    differs from head to head. It costs about two and a half times the ball's correlations.
     """
     if not search_mm > 0 or keep < 1 or not angles_deg or not scales:
         raise InputError("global start: the search needs a positive spacing, angles, scales and keep >= 1",
@@ -175,6 +203,9 @@ def similarity_search(source: Volume, vertices: FloatArray, target: Volume, *, s
     lo_s, hi_s = c_s - radius * 1.2 - 2 * search_mm, c_s + radius * 1.2 + 2 * search_mm
     src = _features(source, search_mm, lo_s, hi_s)
     tgt = _features(target, search_mm)
+    shaped = faces is not None and shell_mm is not None
+    if shaped:
+        src_mask = _tongue_mask(src, v, np.asarray(faces), float(shell_mm))  # type: ignore[arg-type]
     tshape = tgt.inside.shape
     results: list[tuple[float, int, int, np.ndarray]] = []  # score, rotation index, scale index, voxel
     rotations = [rotation_xyz(np.array(a)) for a in itertools.product(angles_deg, repeat=3)]
@@ -192,17 +223,39 @@ def similarity_search(source: Volume, vertices: FloatArray, target: Volume, *, s
             return out
 
         ballf = ball.astype(np.float32)
-        inside = _correlate(_spectrum(padded(tgt.inside.astype(np.float32)), shape), ballf, shape)
+        spec_inside = _spectrum(padded(tgt.inside.astype(np.float32)), shape)
+        inside = _correlate(spec_inside, ballf, shape)
         inside_ok = inside[:tshape[0], :tshape[1], :tshape[2]] >= MIN_INSIDE * n_ball
-        spectra, sums, var_f = [], [], []
+        spectra, spectra2, sums, var_f = [], [], [], []
         for f in tgt.features:
             spec = _spectrum(padded(f), shape)
-            s1 = _correlate(spec, ballf, shape)[:tshape[0], :tshape[1], :tshape[2]]
-            s2 = _correlate(_spectrum(padded(f * f), shape), ballf, shape)[:tshape[0], :tshape[1], :tshape[2]]
+            spec2 = _spectrum(padded(f * f), shape)
             spectra.append(spec)
+            if shaped:
+                spectra2.append(spec2)
+                continue
+            s1 = _correlate(spec, ballf, shape)[:tshape[0], :tshape[1], :tshape[2]]
+            s2 = _correlate(spec2, ballf, shape)[:tshape[0], :tshape[1], :tshape[2]]
             sums.append(s1)
             var_f.append(np.maximum(s2 - s1 * s1 / n_ball, 1e-9))
         for ri, rot in enumerate(rotations):
+            if shaped:
+                # the tongue's own mask under this rotation and scale, and the target's sums under it
+                all_pts = c_s + (u @ rot) / s
+                ijk = ((all_pts - src.origin) / src.h).T
+                mask = ndi.map_coordinates(src_mask, ijk, order=0, mode="constant", cval=0.0) > 0.5
+                ball = (mask & (np.linalg.norm(u, axis=1) <= radius * s)).reshape(ball.shape)
+                n_ball = float(ball.sum())
+                if n_ball < 8:
+                    continue
+                fm = sfft.rfftn(ball.astype(np.float32), shape, workers=-1)
+                inside = sfft.irfftn(spec_inside * np.conj(fm), shape, workers=-1)
+                inside_ok = inside[:tshape[0], :tshape[1], :tshape[2]] >= MIN_INSIDE * n_ball
+                var_f = []
+                for fi in range(len(tgt.features)):
+                    s1 = sfft.irfftn(spectra[fi] * np.conj(fm), shape, workers=-1)[:tshape[0], :tshape[1], :tshape[2]]
+                    s2 = sfft.irfftn(spectra2[fi] * np.conj(fm), shape, workers=-1)[:tshape[0], :tshape[1], :tshape[2]]
+                    var_f.append(np.maximum(s2 - s1 * s1 / n_ball, 1e-9))
             pts = c_s + (u[ball.reshape(-1)] @ rot) / s  # source point of each ball offset: c_s + R^T u / s
             score = np.zeros(tshape)
             for fi in range(len(tgt.features)):
@@ -309,13 +362,16 @@ def prepare_refinement(source: Volume, vertices: FloatArray, faces: np.ndarray, 
 
 def global_start(source: Volume, vertices: FloatArray, faces: np.ndarray, target: Volume, *,
                  keep: int = 3, search_mm: float = SEARCH_MM, iterations: int = 30,
-                 identity: bool = True) -> GlobalStart:
+                 identity: bool = True, shell_mm: float | None = SEARCH_SHELL_MM,
+                 refine_margin_mm: float = REFINE_MARGIN_MM) -> GlobalStart:
     """The source tongue's pose in the target: :func:`similarity_search`; its ``keep`` best poses (and,
     with ``identity``, the two images' shared world frame, should they share one) refined on the coarse
     level (twice ``REFINE_MM``); the one with the lowest metric refined on the fine level. vertices
-    (n, 3) mm, faces (m, 3): the source tongue in ``source``."""
-    cands = similarity_search(source, vertices, target, search_mm=search_mm, keep=keep)
-    prepared = prepare_refinement(source, vertices, faces, target)
+    (n, 3) mm, faces (m, 3): the source tongue in ``source``. The search correlates the tongue and a
+    ``shell_mm`` shell around it; the refinement's mask is the tongue and ``refine_margin_mm`` around it."""
+    cands = similarity_search(source, vertices, target, search_mm=search_mm, keep=keep, faces=faces,
+                              shell_mm=shell_mm)
+    prepared = prepare_refinement(source, vertices, faces, target, margin_mm=refine_margin_mm)
     starts = [c.matrix() for c in cands] + ([np.eye(4)] if identity else [])
     coarse = [refine_similarity(source, vertices, faces, target, m0, iterations=iterations, shrink=(2,),
                                 prepared=prepared) for m0 in starts]

@@ -19,6 +19,8 @@ APPEARANCES = ("source", "model")
 TEMPLATES = ("source", "prior_mean")
 #: how the shape prior is fitted to the pulled positions (EngineParams.prior_fit)
 PRIOR_FITS = ("evidence", "uniform")
+#: what stands in for a statistical shape prior when the source has none (EngineParams.prior_fallback)
+PRIOR_FALLBACKS = ("none", "template")
 
 
 @dataclass(frozen=True)
@@ -84,6 +86,11 @@ class EngineParams:
         leak into a tongue-like neighbour: left out of a refit and pulled toward it as if unseen, in
         proportion to (distance / this)^2, away from the expert's clicks (mm, >= 0; 0 = off; > 0 needs
         alpha_e <= 1).
+    prior_fallback: without a statistical shape prior, "none" (``prior_blend`` and ``prior_outlier_mm``
+        have no effect) or "template": the template itself stands in for one, a shape model of no modes
+        whose fit is the template under a similarity pose. With ``prior_outlier_mm`` it then keeps the
+        surface from running far outside the template's best-fitting pose (a leak into a tongue-like
+        neighbour), and ``prior_blend`` fills in, with the template's shape, where the image shows little.
     gesture_radius_mm: influence radius of a drag or an outside / inside gesture, mm (> 0): the patch of
         surface within it moves with the vertex pressed (weight (1 - (d / radius)^2)^2 of the distance d),
         and inside it the image force fades out. The default covers a bulge up to 20 mm across and leaves
@@ -126,6 +133,7 @@ class EngineParams:
     template: str = "source"
     prior_fit: str = "evidence"
     prior_outlier_mm: float = 0.0
+    prior_fallback: str = "none"
     gesture_radius_mm: float = 12.0
     side_margin_mm: float = 1.0
 
@@ -222,6 +230,8 @@ class EngineParams:
             raise InputError(f"prior_outlier_mm > 0 needs alpha_e <= 1 (got alpha_e {self.alpha_e!r}): with longer "
                              "image steps the outlier rule feeds on their overshoot and the surface drifts off; "
                              "set prior_outlier_mm to 0 to use alpha_e > 1", "prior_outlier_mm")
+        if self.prior_fallback not in PRIOR_FALLBACKS:
+            raise bad("prior_fallback", f"must be one of {', '.join(PRIOR_FALLBACKS)}")
         if self.prior_fit not in PRIOR_FITS:
             raise bad("prior_fit", f"must be one of {', '.join(PRIOR_FITS)}")
         if self.init_transform not in ("rigid", "similarity"):
@@ -246,3 +256,52 @@ class EngineParams:
         if unknown:
             raise InputError(f"unknown engine parameter(s): {', '.join(unknown)}", "params")
         return replace(self, **changes)
+
+
+# --- presets -----------------------------------------------------------------------------------------------
+#: the validated settings: chosen on the development cohort (synthetic seed 0) only, and reported on
+#: cohorts no choice was made on (see docs/results/segmentation.md). They are what `workbench segment`, the
+#: browser and the evaluation protocol use unless told otherwise. The region measure (the tongue's interior
+#: appearance), 150 clusters, short profiles (L = 20) and half-length image steps; springs with a 20 mm
+#: brush and 1 mm hysteresis; with a statistical shape prior, its appearance model and mean shape, robust to
+#: leaks farther than 5 mm outside it; without a prior, the template itself in its place.
+VALIDATED_ENGINE: dict[str, Any] = {
+    "init_transform": "similarity", "clusters": 150, "similarity": "region", "profile_length": 20,
+    "alpha_e": 0.5, "global_blend": 0.0, "min_gain": 0.05,
+    "spring_stiffness": 1.0, "spring_weight": 100.0, "spring_brush_mm": 20.0, "spring_hysteresis_mm": 1.0,
+    "prior_blend": 0.5, "appearance": "model", "template": "prior_mean", "prior_fit": "uniform",
+    "region_interior_from_mm": 6.0, "region_interior_to_mm": 14.0, "prior_outlier_mm": 5.0,
+    "min_similarity": 0.65, "prior_fallback": "template",
+}
+#: the validated settings that need a statistical shape prior with an appearance model, and their values
+#: without one (the source's own profiles and shape; the template then stands in for the prior,
+#: ``prior_fallback``: chosen on the development sets, 12 pairs: Dice 80.6 / 76.1 % against 79.8 / 75.5 %
+#: without it, the worst pair 70.1 against 64.7 %)
+PRIOR_ONLY: dict[str, Any] = {"appearance": "source", "template": "source"}
+#: the presets: "validated" (above) and "thesis" (the thesis' own values, the EngineParams field defaults)
+PRESETS = ("validated", "thesis")
+#: each preset's coarse alignment before the initialisation mode: the global start assumes no shared
+#: frame between source and target; the thesis starts the template where the source surface lies
+PRESET_PREALIGN: dict[str, str] = {"validated": "global", "thesis": "none"}
+#: each preset's iteration caps of the initialisation and deformation modes (None = ``max_iterations``)
+PRESET_ITERATIONS: dict[str, dict[str, int | None]] = {
+    "validated": {"init_iterations": 60, "deform_iterations": 150},
+    "thesis": {"init_iterations": 150, "deform_iterations": None},
+}
+
+
+def preset_params(name: str = "validated", prior: bool = False, **overrides: Any) -> EngineParams:
+    """EngineParams of the preset ``name`` ("validated" or "thesis"), with ``overrides`` on top.
+
+    ``prior``: whether the source has a statistical shape prior with an appearance model; without one the
+    validated preset's prior settings fall back to :data:`PRIOR_ONLY` (the source's own shape and profiles).
+    """
+    if name not in PRESETS:
+        raise InputError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}", "preset")
+    values: dict[str, Any] = {}
+    if name == "validated":
+        values.update(VALIDATED_ENGINE)
+        if not prior:
+            values.update(PRIOR_ONLY)
+    values.update(overrides)
+    return EngineParams.from_dict(values)

@@ -103,13 +103,10 @@ def rigid_prealign(source: Volume, vertices: FloatArray, faces: np.ndarray, targ
 
     vertices (n, 3) mm, faces (m, 3): the source surface where it lies in the source image. Mattes mutual
     information tolerates the contrast, gain and bias differences between scanners that defeat a plain
-    correlation. Needs SimpleITK.
+    correlation.
     """
-    try:
-        import SimpleITK as sitk
-    except ImportError as exc:  # pragma: no cover
-        from workbench.errors import MissingDependencyError
-        raise MissingDependencyError("the rigid prealignment needs SimpleITK (pip install SimpleITK)") from exc
+    import SimpleITK as sitk
+
     from workbench.imaging.sitk import mutual_information_registration, one_thread, to_sitk
     from workbench.segmentation.metrics import rasterize
 

@@ -24,24 +24,18 @@ from typing import Any
 import numpy as np
 
 from workbench.errors import InputError
+from workbench.outputs import atomic_path
+from workbench.segmentation.params import PRESET_PREALIGN, VALIDATED_ENGINE, preset_params
 from workbench.types import StrPath
 
 log = logging.getLogger(__name__)
 
-#: engine parameters of the protocol (the thesis' fixed values, plus the damping and profile settings
-#: tuned on the synthetic cohort; see the README)
-PROTOCOL_ENGINE: dict[str, Any] = {
-    "init_transform": "similarity", "clusters": 150, "similarity": "region", "profile_length": 20,
-    "alpha_e": 0.5, "global_blend": 0.0, "min_gain": 0.05,
-    "spring_stiffness": 1.0, "spring_weight": 100.0, "spring_brush_mm": 20.0, "spring_hysteresis_mm": 1.0,
-    "prior_blend": 0.5, "appearance": "model", "template": "prior_mean", "prior_fit": "uniform",
-    "region_interior_from_mm": 6.0, "region_interior_to_mm": 14.0, "prior_outlier_mm": 5.0,
-    "min_similarity": 0.65,
-}
+#: engine parameters of the protocol: the validated preset (``workbench.segmentation.params.VALIDATED_ENGINE``)
+PROTOCOL_ENGINE: dict[str, Any] = VALIDATED_ENGINE
 #: how the protocol's runs are prealigned before the initialisation mode (see ``prealign`` in the engine):
 #: the global start, which assumes no shared frame (chosen on the development cohort, seed 0, hard:
 #: 6 pairs, Dice before clicks 89.4 % against 22.4 % with the earlier "similarity")
-PROTOCOL_PREALIGN = "global"
+PROTOCOL_PREALIGN = PRESET_PREALIGN["validated"]
 #: iteration caps of a protocol run: initialisation, deformation, and after each of the oracle's clicks
 PROTOCOL_ITERATIONS: dict[str, int] = {"init_iterations": 60, "deform_iterations": 150, "iterations_per_click": 40}
 
@@ -84,13 +78,9 @@ QUICK_SWEEPS: dict[str, list[Any]] = {
 
 def protocol_params(prior: bool = True) -> Any:
     """EngineParams with the protocol's settings (``PROTOCOL_ENGINE``); ``prior=False`` for a source without
-    a shape prior or appearance model (``prior_blend`` 0, the source's own profiles)."""
-    from workbench.segmentation.params import EngineParams
-
-    values = dict(PROTOCOL_ENGINE)
-    if not prior:
-        values.update(prior_blend=0.0, appearance="source", template="source")
-    return EngineParams.from_dict(values)
+    a shape prior or appearance model (the source's own profiles and shape; the template stands in for the
+    prior, ``prior_fallback``)."""
+    return preset_params("validated", prior=prior)
 
 
 # --- one run ---------------------------------------------------------------------------------------------
@@ -115,9 +105,8 @@ def remeshed_source(surface: str, n_vertices: int, cache_dir: str | None) -> tup
     v, f = remesh(*_load_surface(surface), n_vertices, source=surface)
     if cache_dir:
         Path(cache_dir).mkdir(parents=True, exist_ok=True)
-        tmp = Path(cache_dir) / f".{key}.{os.getpid()}.npz"
-        np.savez(tmp, v=v, f=f)
-        os.replace(tmp, Path(cache_dir) / f"{key}.npz")
+        with atomic_path(Path(cache_dir) / f"{key}.npz") as tmp:
+            np.savez(tmp, v=v, f=f)
     return v, f
 
 
@@ -307,10 +296,9 @@ def _cached_prior(source: Any, training: list[tuple[np.ndarray, np.ndarray]], pa
                         images=[read_volume(p) for p in images], source_image=source.image, appearance=settings)
     if path is not None and prior.appearance is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.npz")
-        np.savez(tmp, profiles=prior.appearance.profiles, valid=prior.appearance.valid,
-                 subjects=np.array(prior.appearance.subjects))
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            np.savez(tmp, profiles=prior.appearance.profiles, valid=prior.appearance.valid,
+                     subjects=np.array(prior.appearance.subjects))
     return prior
 
 

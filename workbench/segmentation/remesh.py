@@ -2,9 +2,12 @@
 
 Method: a near-uniform spherical point set with exactly ``n`` points (its convex hull gives a closed
 triangulation with 2n - 4 faces) is projected radially from the surface's centroid onto the surface,
-then relaxed tangentially (umbrella smoothing) and re-projected onto the surface a few times. This
-needs the surface to be star-shaped from its volume centroid (true of tongue surfaces); a surface
-where the projection folds is refused with a clear error.
+then relaxed tangentially (umbrella smoothing) and re-projected onto the surface a few times.
+
+Radial projection needs the surface to be nearly star-shaped from its volume centroid. Tongues often
+are not quite (a tip curled up, a root bent back under the body): the few triangles that fold where rays
+graze the surface are untangled by local smoothing on the surface. A surface where rays from the
+centroid miss it, or that stays folded, is refused with a clear error.
 """
 
 from __future__ import annotations
@@ -97,34 +100,66 @@ def remesh(vertices: np.ndarray, faces: np.ndarray, n_vertices: int = 2502, rela
     vol6 = np.einsum("ij,ij->i", tri[:, 0], cross)
     centroid = (vol6[:, None] * tri.sum(axis=1)).sum(axis=0) / (4.0 * vol6.sum())
     dirs, sf = sphere_mesh(n_vertices)
+    loc = SurfaceLocator(v, f)
+    lap = _umbrella(n_vertices, sf)
     dist, ok = ray_hits(centroid, dirs, v, f)
     if not np.all(ok):
         raise InputError(
             "surface is not star-shaped from its centroid (some rays from the centroid miss it); "
-            "cannot remesh it to a vertex count", source,
+            "cannot remesh it to a vertex count; supply a surface that already has the wanted vertex count",
+            source,
         )
-    x = centroid + dirs * dist[:, None]
-    loc = SurfaceLocator(v, f)
-    lap = _umbrella(n_vertices, sf)
-    for _ in range(relax_iterations):
-        nrm = _vertex_normals(x, sf)
-        delta = lap @ x - x
-        delta -= np.einsum("ij,ij->i", delta, nrm)[:, None] * nrm
-        x, _, _ = loc.closest(x + 0.5 * delta)
-    # fold check: remeshed faces must face the same way as the surface under them
-    fn = face_normals(x, sf)
-    _, _, tri_idx = loc.closest(x[sf].mean(axis=1))
-    src_n = face_normals(v, f)[tri_idx]
-    bad = np.einsum("ij,ij->i", fn, src_n) < 0
+    x = _relax(centroid + dirs * dist[:, None], sf, lap, loc, relax_iterations)
+    x, bad = _repair_folds(x, sf, lap, v, f, loc)
     if bad.any():
         raise InputError(
-            f"remeshing to {n_vertices} vertices folded {int(bad.sum())} triangles: the surface is not "
-            "star-shaped from its centroid; supply a surface that already has the wanted vertex count", source,
+            f"remeshing to {n_vertices} vertices folded {int(bad.sum())} triangles: the surface is too far "
+            "from star-shaped from its centroid; supply a surface that already has the wanted vertex count",
+            source,
         )
     rel = abs(mesh_volume(x, sf) / mesh_volume(v, f) - 1.0)
     if rel > 0.05:
         raise InputError(f"remeshing changed the enclosed volume by {100 * rel:.1f} %", source)
     return x, sf
+
+
+def _relax(x: FloatArray, sf: IntArray, lap: sp.csr_matrix, loc: SurfaceLocator, iterations: int) -> FloatArray:
+    """Tangential umbrella relaxation of the points ``x`` (n, 3) on the surface behind ``loc``."""
+    for _ in range(iterations):
+        nrm = _vertex_normals(x, sf)
+        delta = lap @ x - x
+        delta -= np.einsum("ij,ij->i", delta, nrm)[:, None] * nrm
+        x, _, _ = loc.closest(x + 0.5 * delta)
+    return x
+
+
+def _folded(x: FloatArray, sf: IntArray, v: FloatArray, f: IntArray, loc: SurfaceLocator) -> np.ndarray:
+    """(2n - 4,) bool: remeshed faces that face against the surface under them."""
+    fn = face_normals(x, sf)
+    _, _, tri_idx = loc.closest(x[sf].mean(axis=1))
+    return np.einsum("ij,ij->i", fn, face_normals(v, f)[tri_idx]) < 0  # type: ignore[no-any-return]
+
+
+#: rounds of local smoothing that may untangle a few folded triangles (see ``_repair_folds``)
+REPAIR_ROUNDS = 30
+
+
+def _repair_folds(x: FloatArray, sf: IntArray, lap: sp.csr_matrix, v: FloatArray, f: IntArray,
+                  loc: SurfaceLocator, rounds: int = REPAIR_ROUNDS) -> tuple[FloatArray, np.ndarray]:
+    """Untangles folded triangles of the remeshed points ``x`` (n, 3): the corners of folded faces and
+    their neighbours move to their neighbours' mean and back onto the surface, round after round, until
+    none is folded or ``rounds`` pass. Returns the points and the faces still folded (bool)."""
+    bad = _folded(x, sf, v, f, loc)
+    for _ in range(rounds):
+        if not bad.any():
+            break
+        corners = np.unique(sf[bad])
+        moving = np.union1d(corners, np.unique(lap[corners].indices))
+        y = x.copy()
+        y[moving] = (lap @ x)[moving]
+        x, _, _ = loc.closest(y)
+        bad = _folded(x, sf, v, f, loc)
+    return x, bad
 
 
 def _vertex_normals(x: FloatArray, faces: IntArray) -> FloatArray:

@@ -29,6 +29,7 @@ from scipy.spatial import cKDTree
 
 from workbench.errors import InputError
 from workbench.imaging.volume import Volume
+from workbench.outputs import atomic_path
 from workbench.segmentation.appearance import AppearanceModel, build_appearance
 from workbench.segmentation.clusters import build_clusters, fit_goals, proper_rotations, single_cluster
 from workbench.segmentation.geometry import SurfaceLocator
@@ -286,7 +287,6 @@ def cached_correspondence(vertices: FloatArray, faces: IntArray, target_vertices
                           target_faces: IntArray, cache_dir: StrPath | None = None) -> FloatArray:
     """:func:`correspond`, kept in ``cache_dir`` (if given) under both meshes' checksums (atomic writes,
     so parallel workers may share the folder)."""
-    import os
 
     from workbench.sessions.checksums import array_sha256
 
@@ -300,9 +300,8 @@ def cached_correspondence(vertices: FloatArray, faces: IntArray, target_vertices
         return np.load(path)
     x = correspond(vertices, faces, target_vertices, target_faces)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.npy")
-    np.save(tmp, x)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        np.save(tmp, x)
     return x
 
 
