@@ -28,6 +28,7 @@ def _fill(bp: BrowserPage, label: str, handle, text: str) -> None:
     raise AssertionError(f"the server never received the text of {label!r}")
 
 
+@pytest.mark.timeout(900)  # the whole session; on a shared 2-core machine software WebGL slows it several-fold
 def test_new_user_session_segment_gestures_save_and_replay(chromium, phantom_files, tmp_path):
     """The demo as a new user meets it: press Segment, repair with the simulated expert's gestures as mouse
     events on the 2D panes, save; the session replays headlessly bit for bit."""
@@ -56,8 +57,10 @@ def test_new_user_session_segment_gestures_save_and_replay(chromium, phantom_fil
         assert sum(n in ("add_spring", "add_drag") for n in names) == len(fig.gestures)
         # the repairs help: the surface is closer to the truth than after Segment
         assert fig.mhd_after < fig.mhd_before
-        # what the server controls: a gesture is drawn within a fraction of a second of its arrival
-        assert fig.server_latency_median_s < 0.5
+        # what the server controls: each gesture's preview leaves the server within a fraction of the
+        # 100 ms budget after the mouse event (the page's own drawing comes on top, see the summary)
+        assert fig.server_latency_median_s < 0.25
+        assert all(g.latency_s is not None and g.latency_s > g.server_latency_s for g in fig.gestures)
         # bit for bit: the saved session replayed headlessly gives the browser's final surface
         replayed = replay(fig.session_path)
         assert replayed.iteration == state.model.iteration
@@ -75,14 +78,14 @@ def test_four_panes_show_slices_contours_and_cursor_straight_on(chromium, phanto
         bp.open()
         page = bp.page
         # load the generated target and source through the Load tab
-        _fill(bp, "Path", app.target_path, str(phantom_files["target"]["image"]))
-        _fill(bp, "Source image", app.source_image_path, str(phantom_files["source"]["image"]))
-        _fill(bp, "Source surface", app.source_surface_path, str(phantom_files["source"]["surface"]))
+        _fill(bp, "Path", app.load_panel.target_path, str(phantom_files["target"]["image"]))
+        _fill(bp, "Source image", app.load_panel.source_image_path, str(phantom_files["source"]["image"]))
+        _fill(bp, "Source surface", app.load_panel.source_surface_path, str(phantom_files["source"]["surface"]))
         page.get_by_role("button", name="Load target from path").click()
         assert bp.wait_for(lambda: state.target is not None, 30.0)
         page.get_by_role("button", name="Load source from paths").click()
         assert bp.wait_for(lambda: state.model is not None and app._mesh is not None, 60.0)
-        assert "Target: image.nii.gz" in app.loaded_text.content
+        assert "Target: image.nii.gz" in app.load_panel.loaded_text.content
         # the camera looks straight at the board (forward = the board's inward normal)
         from workbench.app.panes import BOARD_NORMAL
 
@@ -133,6 +136,16 @@ def test_four_panes_show_slices_contours_and_cursor_straight_on(chromium, phanto
         page.keyboard.press("PageUp")
         assert bp.wait_for(lambda: app.panes.cursor[2] > z, 10.0)
         assert app.panes.cursor[2] == pytest.approx(z + state.target.spacing[2])
+        # the mouse wheel over the board steps the same pane by one slice per notch; the camera is put back
+        z = app.panes.cursor[2]
+        x, y = bp.to_pixels(app.panes.board_point("axial", app.panes.cursor)[None])[0]
+        page.mouse.move(float(x), float(y))
+        page.mouse.wheel(0, -100)
+        assert bp.wait_for(lambda: app.panes.cursor[2] > z, 10.0), "the wheel did not scroll the slice"
+        assert app.panes.cursor[2] == pytest.approx(z + state.target.spacing[2])
+        page.mouse.wheel(0, 100)
+        assert bp.wait_for(lambda: app.panes.cursor[2] == pytest.approx(z), 10.0)
+        assert bp.wait_for(straight, 10.0)
     finally:
         bp.close()
         app.stop()

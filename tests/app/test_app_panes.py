@@ -80,8 +80,8 @@ def test_camera_pose_looks_straight_at_the_board():
 
 def test_panes_show_the_windowed_slice_through_the_cursor_at_native_size(app):
     vol = app.state.target
-    app.level.value = 0.5
-    app.width.value = 0.4
+    app.display_panel.level.value = 0.5
+    app.display_panel.width.value = 0.4
     p = vol.voxel_to_world(np.array([[20.0, 28.0, 15.0]]))[0]
     app.set_cursor(p)
     g = app.panes.geometry
@@ -112,7 +112,7 @@ def test_contours_are_the_surface_cut_by_each_slice_and_lie_on_it(app):
 
     it = app.state.step_once().result(10.0)
     assert app.wait_shown(it)
-    v = app._frame.vertices
+    v = app.shown_frame.vertices
     mesh = trimesh.Trimesh(v, app._faces, process=False)
     g = app.panes.geometry
     for pane, node in app.panes.panes.items():
@@ -146,14 +146,14 @@ def test_linked_cursor_click_moves_the_other_panes_and_keeps_the_point(app):
     # the coronal and sagittal slices now pass through the point; the axial one did not move
     assert app.panes.panes["coronal"].view.plane.origin[1] == pytest.approx(p[1])
     assert app.panes.panes["sagittal"].view.plane.origin[0] == pytest.approx(p[0])
-    assert app.slice_sliders["sagittal"].value == pytest.approx(p[0])
+    assert app.display_panel.slice_sliders["sagittal"].value == pytest.approx(p[0])
     assert app.state.frame.springs == springs  # a cursor click is not a gesture
     # scrolling: keys step the pane clicked last by one voxel layer; other panes keep the point
     _, _, step = slicing.slider_range(vol, "axial")
     app.step_slice(2)
     assert app.panes.cursor[2] == pytest.approx(before[2] + 2 * step)
     assert app.panes.cursor[0] == pytest.approx(p[0]) and app.panes.cursor[1] == pytest.approx(p[1])
-    assert "voxel (30, 18, " in app.cursor_text.content
+    assert "voxel (30, 18, " in app.display_panel.cursor_text.content
 
 
 def test_a_boundary_click_is_a_recorded_spring_at_the_voxel_under_it(app):
@@ -172,7 +172,7 @@ def test_a_boundary_click_is_a_recorded_spring_at_the_voxel_under_it(app):
     marks = app.panes.geometry.scene_to_board(app.panes.panes["axial"].marks.points.astype(np.float64))
     assert np.allclose(marks[0], app.panes.geometry.world_to_pane("axial", p), atol=1e-3), (
         marks, app.panes.panes["axial"].marks.points, app.panes.geometry.world_to_pane("axial", p))
-    assert app.spring_list.value.startswith(f"#{sid} ")
+    assert _wait(lambda: app.segment_panel.spring_list.value.startswith(f"#{sid} "))
 
 
 def test_off_the_images_and_wrong_tool_uses_are_refused_in_the_panel(app):
@@ -201,21 +201,23 @@ def test_template_drag_is_a_tool_picked_on_purpose(app):
     ev.future.result(10.0)
     drag = app.state.frame.drag
     assert ev.kind == "template" and drag is not None and np.allclose(drag.point, p)
-    press(app.release_drag)
+    press(app.segment_panel.release_drag)
     assert _wait(lambda: app.state.frame.drag is None)
 
 
 def test_mode_change_takes_effect_when_chosen(app):
     from workbench.app.panels.segment import MODES
 
-    app.mode.value = MODES["deform"]
+    app.segment_panel.mode.value = MODES["deform"]
     assert _wait(lambda: app.state.frame.mode == "deform")
     assert app.state.model.commands[-1].name == "set_mode"
-    app.mode.value = MODES["init"]
+    app.segment_panel.mode.value = MODES["init"]
     assert _wait(lambda: app.state.frame.mode == "init")
 
 
-def test_segment_runs_the_whole_sequence_with_progress_and_ends_ready_for_gestures(app):
+def test_segment_runs_the_whole_sequence_with_progress_and_ends_ready_for_gestures(app, blob_files):
+    from workbench.app.panels.segment import SEGMENT_PREALIGN
+
     seg = app.segment_panel
     app.set_tool("Cursor")
     press(seg.segment_button)
@@ -229,13 +231,17 @@ def test_segment_runs_the_whole_sequence_with_progress_and_ends_ready_for_gestur
     i = names.index("prealign")
     assert names[i:i + 5] == ["prealign", "set_mode", "converge", "set_mode", "converge"]
     args = [c.args for c in app.state.model.commands[i:i + 5]]
-    assert args[0]["method"] == "similarity" and args[1]["mode"] == "init" and args[3]["mode"] == "deform"
+    assert args[0]["method"] == SEGMENT_PREALIGN and args[1]["mode"] == "init" and args[3]["mode"] == "deform"
     assert app.state.frame.mode == "deform" and app.tool == "Boundary point" and not app.state.running
     # a gesture now runs the loop until the surface settles (at most SETTLE_ITERATIONS), then it pauses
     from workbench.app.panels.segment import SETTLE_ITERATIONS
 
     it0 = app.state.frame.iteration
+    # a boundary point on the true surface, in the axial slice through the cursor
+    truth = blob_files["target_subject"].vertices
     p = app.panes.cursor.copy()
+    near = truth[np.argsort(np.abs(truth[:, 2] - p[2]))[:50]]
+    p[:2] = near[np.argmax(near[:, 0]), :2]
     app.handle_click(*app.board_ray("axial", p)).future.result(10.0)
     assert _wait(lambda: app.state.frame.iteration > it0, 10.0)
     assert _wait(lambda: not app.state.running, 60.0)
@@ -250,51 +256,51 @@ def test_segment_runs_the_whole_sequence_with_progress_and_ends_ready_for_gestur
 def test_parameters_are_in_words_with_units_help_and_shown_once(app):
     from workbench.app.panels.segment import PARAMS
 
-    labels = [h.label for h in app.param_inputs.values()]
-    assert len(labels) == len(set(labels)) == len(app.param_inputs)
+    labels = [h.label for h in app.segment_panel.param_inputs.values()]
+    assert len(labels) == len(set(labels)) == len(app.segment_panel.param_inputs)
     assert all("_" not in lab for lab in labels)
-    assert all(h.hint for h in app.param_inputs.values())
+    assert all(h.hint for h in app.segment_panel.param_inputs.values())
     assert sum(1 for lab in labels if "patches" in lab.lower() or "cluster" in lab.lower()) == 1
     assert any(s.main for s in PARAMS) and any(not s.main for s in PARAMS)
     # a change takes effect at once, as a recorded command; a refused one says why and shows the old value
-    app.param_inputs["spring_stiffness"].value = 0.7
+    app.segment_panel.param_inputs["spring_stiffness"].value = 0.7
     assert _wait(lambda: app.state.params.spring_stiffness == 0.7)
     assert app.state.model.commands[-1].name == "set_params"
-    app.param_inputs["alpha_i"].value = 5.0
+    app.segment_panel.param_inputs["alpha_i"].value = 5.0
     assert _wait(lambda: "alpha_i" in (app.segment_panel.last_error or ""))
     assert app.state.params.alpha_i == 1.0
-    assert _wait(lambda: app.param_inputs["alpha_i"].value == 1.0)
+    assert _wait(lambda: app.segment_panel.param_inputs["alpha_i"].value == 1.0)
 
 
 def test_load_tab_shows_what_is_loaded(app):
-    text = app.loaded_text.content
+    text = app.load_panel.loaded_text.content
     assert "target.nii.gz" in text and "(48, 48, 40)" in text and "642 vertices" in text
     assert "with ground truth" in text and "built" in text
-    app.target_path.value = "/nonexistent/volume.nii.gz"
-    press(app.load_path_button)
-    assert "Not done" in app.load_message.content or "Error" in app.load_message.content
+    app.load_panel.target_path.value = "/nonexistent/volume.nii.gz"
+    press(app.load_panel.load_path_button)
+    assert "Not done" in app.load_panel.message.content or "Error" in app.load_panel.message.content
 
 
 def test_window_presets_and_drag(app):
     vol = app.state.target
-    app.wl_preset.value = "Full range"
+    app.display_panel.wl_preset.value = "Full range"
     lo, hi = float(np.min(vol.data)), float(np.max(vol.data))
-    assert app.level.value == pytest.approx(0.5 * (lo + hi), rel=1e-3)
-    assert app.width.value == pytest.approx(hi - lo, rel=1e-3)
+    assert app.display_panel.level.value == pytest.approx(0.5 * (lo + hi), rel=1e-3)
+    assert app.display_panel.width.value == pytest.approx(hi - lo, rel=1e-3)
     shown = app.panes.panes["axial"].shown.copy()
-    app.wl_preset.value = "High contrast (20-80 %)"
+    app.display_panel.wl_preset.value = "High contrast (20-80 %)"
     level, width = slicing.percentile_window(vol, 20, 80)
-    assert app.level.value == pytest.approx(level, rel=1e-3) and app.width.value == pytest.approx(width, rel=1e-3)
+    assert app.display_panel.level.value == pytest.approx(level, rel=1e-3) and app.display_panel.width.value == pytest.approx(width, rel=1e-3)
     assert not np.array_equal(shown, app.panes.panes["axial"].shown)
 
     class Drag:  # a right-button drag as viser reports it: screen positions in [0, 1]
         def __init__(self, phase, x, y):
             self.phase, self.end_screen_pos = phase, (x, y)
 
-    w0, l0 = app.width.value, app.level.value
-    app._on_wl_drag(Drag("start", 0.5, 0.5))
-    app._on_wl_drag(Drag("end", 0.6, 0.45))
-    assert app.width.value > w0 and app.level.value > l0
+    w0, l0 = app.display_panel.width.value, app.display_panel.level.value
+    app.display_panel.on_wl_drag(Drag("start", 0.5, 0.5))
+    app.display_panel.on_wl_drag(Drag("end", 0.6, 0.45))
+    assert app.display_panel.width.value > w0 and app.display_panel.level.value > l0
 
 
 def test_gui_session_with_gestures_replays_headlessly_bit_for_bit(app, tmp_path):
@@ -302,9 +308,9 @@ def test_gui_session_with_gestures_replays_headlessly_bit_for_bit(app, tmp_path)
     from workbench.sessions.replay import replay
 
     vol = app.state.target
-    app.param_inputs["spring_stiffness"].value = 0.7
+    app.segment_panel.param_inputs["spring_stiffness"].value = 0.7
     app.state.step_once().result(10.0)
-    app.mode.value = MODES["deform"]
+    app.segment_panel.mode.value = MODES["deform"]
     assert _wait(lambda: app.state.frame.mode == "deform")
     app.state.start()
     time.sleep(0.3)
@@ -317,13 +323,13 @@ def test_gui_session_with_gestures_replays_headlessly_bit_for_bit(app, tmp_path)
     app.drag_at("axial", start, start + np.array([3.0, 1.0, 0.0])).future.result(10.0)
     app.handle_click(*app.board_ray("axial", p + np.array([6.0, 0.0, 0.0])), modifier="shift").future.result(10.0)
     time.sleep(0.3)
-    press(app.undo_button)
+    press(app.segment_panel.undo_button)
     time.sleep(0.2)
-    press(app.redo_button)
+    press(app.segment_panel.redo_button)
     time.sleep(0.3)
     app.state.pause()
-    app.session_path.value = str(tmp_path / "gui-session.json")
-    press(app.save_button)
+    app.session_panel.session_path.value = str(tmp_path / "gui-session.json")
+    press(app.session_panel.save_button)
     final = app.state.call(lambda m: m.vertices).result(10.0)
     replayed = replay(tmp_path / "gui-session.json")
     assert replayed.iteration == app.state.model.iteration
@@ -354,6 +360,94 @@ def test_drag_and_modifier_clicks_are_the_engines_gestures(app):
         assert cmd.name == "add_side" and cmd.args["side"] == side
     assert [s.side for s in app.state.frame.sides] == ["outside", "inside"]
     # each one is undoable, and listed with the others
-    assert _wait(lambda: len(app.spring_list.options) == 3)
+    assert _wait(lambda: len(app.segment_panel.spring_list.options) == 3)
     app.state.undo().result(10.0)
     assert [s.side for s in app.state.frame.sides] == ["outside"]
+
+
+def test_provisional_vertices_move_the_nearest_vertex_onto_the_click_and_fall_off_by_a_gaussian():
+    from workbench.app.picking import provisional_vertices
+
+    # five vertices on the x axis at 0, 2, 5, 11 and 30 mm; a click at (0, 0, 3): the vertex at 0 is the
+    # nearest, it moves by the whole shift, the others by exp(-d^2 / (2 sigma^2)), sigma = 5 mm, none past 10 mm
+    v = np.array([[0.0, 0, 0], [2.0, 0, 0], [5.0, 0, 0], [11.0, 0, 0], [30.0, 0, 0]])
+    shift = np.array([0.0, 0.0, 3.0])
+    out = provisional_vertices(v, np.array([0.0, 0.0, 3.0]), shift, 10.0)
+    assert np.allclose(out[0], [0.0, 0.0, 3.0])
+    assert out[1, 2] == pytest.approx(3.0 * np.exp(-0.5 * (2.0 / 5.0) ** 2))
+    assert out[2, 2] == pytest.approx(3.0 * np.exp(-0.5))
+    assert np.array_equal(out[3:], v[3:]) and np.array_equal(out[:, :2], v[:, :2])
+    with pytest.raises(ValueError, match="radius"):
+        provisional_vertices(v, v[0], shift, 0.0)
+
+
+def test_a_gesture_is_drawn_before_the_engine_takes_it(app):
+    """The engine's loop thread is held busy: the click's mark and the provisional contour are on the pane
+    at once all the same, and the engine's own surface replaces the preview when the command has run."""
+    import threading
+
+    vol = app.state.target
+    p = vol.voxel_to_world(np.array([[33.0, 24.0, 20.0]]))[0]
+    app.set_cursor(p)
+    contour_before = app.panes.contour("axial")
+    release = threading.Event()
+    busy = app.state.call(lambda m: release.wait(10.0))  # the engine is in the middle of something
+    try:
+        ev = app.handle_click(*app.board_ray("axial", p))
+        assert ev.shown is not None and ev.shown - ev.time < 0.05 and not ev.future.done()
+        node = app.panes.panes["axial"]
+        drawn = app.panes.geometry.scene_to_board(node.marks.points.astype(np.float64))
+        assert node.marks.visible and np.allclose(drawn[-1], app.panes.geometry.world_to_pane("axial", p), atol=1e-3)
+        # the provisional surface: its nearest vertex is on the click, so the contour changed near it
+        assert not np.array_equal(app.panes.contour("axial"), contour_before)
+    finally:
+        release.set()
+    busy.result(10.0)
+    sid = ev.future.result(10.0)
+    assert _wait(lambda: app.shown_frame is not None and sid in app.shown_frame.gesture_ids)
+    assert np.array_equal(app.panes._vertices, app.shown_frame.vertices)  # the engine's surface again
+
+
+def test_wheel_notches_from_the_camera_distance():
+    from workbench.app.camera import WHEEL_DOLLY_FACTOR, wheel_notches
+
+    d = 215.0
+    assert wheel_notches(d, d) == 0 and wheel_notches(d, d * 1.004) == 0
+    assert wheel_notches(d, d * WHEEL_DOLLY_FACTOR) == 1  # closer: wheel up, next slice
+    assert wheel_notches(d, d / WHEEL_DOLLY_FACTOR**3) == -3
+    with pytest.raises(ValueError):
+        wheel_notches(0.0, d)
+
+
+def test_switching_panes_keeps_the_working_point(app):
+    vol = app.state.target
+    app.set_tool("Cursor")
+    p = vol.voxel_to_world(np.array([[30.0, 18.0, 22.0]]))[0]
+    app.handle_click(*app.board_ray("axial", p))
+    point = app.panes.cursor.copy()
+    # a boundary point in the sagittal pane (through the cursor) and a key step there keep the other two
+    # coordinates; the axial pane still shows the point's slice
+    app.set_tool("Boundary point")
+    q = point + np.array([0.0, 4.0, 2.0])
+    ev = app.handle_click(*app.board_ray("sagittal", q))
+    assert ev.error is None and app.active_pane == "sagittal"
+    assert np.allclose(app.panes.cursor, point)
+    app.step_slice(1)
+    _, _, step = slicing.slider_range(vol, "sagittal")
+    assert app.panes.cursor[0] == pytest.approx(point[0] + step)
+    assert np.allclose(app.panes.cursor[1:], point[1:])
+    assert app.panes.panes["axial"].view.plane.origin[2] == pytest.approx(point[2])
+
+
+def test_refused_actions_say_why_in_their_panel(app, tmp_path):
+    load, session = app.load_panel, app.session_panel
+    load.target_path.value = "   "
+    press(load.load_path_button)
+    assert "type the path" in load.message.content and app.state.target is not None
+    session.session_path.value = str(tmp_path / "missing.json")
+    model = app.state.model
+    press(session.load_session_button)
+    assert "no session file" in session.message.content and app.state.model is model
+    session.session_path.value = str(tmp_path / "s.json")
+    press(session.save_button)
+    assert "Session saved" in session.message.content and (tmp_path / "s.json").is_file()

@@ -32,15 +32,15 @@ def test_undo_redo_buttons_and_remove_spring(app):
     for p in pts:
         _click_axial(app, p).future.result(10.0)
     assert len(app.state.frame.springs) == 2
-    press(app.undo_button)
+    press(app.segment_panel.undo_button)
     assert _wait(lambda: len(app.state.frame.springs) == 1)
-    press(app.redo_button)
+    press(app.segment_panel.redo_button)
     assert _wait(lambda: len(app.state.frame.springs) == 2)
     # select the first spring in the list and remove it
-    first = app.spring_list.options[0]
-    app.spring_list.value = first
+    first = app.segment_panel.spring_list.options[0]
+    app.segment_panel.spring_list.value = first
     sid = int(first[1:].split()[0])
-    press(app.remove_spring_button)
+    press(app.segment_panel.remove_spring_button)
     assert _wait(lambda: [s.id for s in app.state.frame.springs] == [2] and sid == 1)
     # undo with nothing more to redo is refused by the engine, state unchanged
     fut = app.state.redo()
@@ -81,8 +81,8 @@ def test_metrics_match_an_independent_computation(app):
     assert len(got.history["mean_displacement"]) == frame.iteration
     # the convergence plot shows the per-iteration mean displacement (the max is larger: not it)
     app.state.step_once().result(10.0)
-    app._push_metrics(app.state.frame.iteration)
-    xs, ys = app.convergence_plot.data
+    app._push_metrics()
+    xs, ys = app.metrics_panel.convergence_plot.data
     mean = [h["mean_displacement"] for h in app.state.model.history]
     assert np.allclose(ys, mean) and np.allclose(xs, np.arange(1, len(mean) + 1))
     assert not np.allclose(ys, [h["max_displacement"] for h in app.state.model.history])
@@ -90,10 +90,10 @@ def test_metrics_match_an_independent_computation(app):
 
 def test_bad_gui_input_gives_a_notification_not_a_crash(app):
     model = app.state.model
-    app.target_path.value = "/nonexistent/volume.nii.gz"
-    press(app.load_path_button)  # must not raise
+    app.load_panel.target_path.value = "/nonexistent/volume.nii.gz"
+    press(app.load_panel.load_path_button)  # must not raise
     assert app.state.model is model
-    app.param_inputs["alpha_i"].value = 5.0  # out of range: the engine rejects it, the panel says why
+    app.segment_panel.param_inputs["alpha_i"].value = 5.0  # out of range: the engine rejects it, the panel says why
     assert _wait(lambda: "alpha_i" in (app.segment_panel.last_error or ""))
     assert app.state.params.alpha_i == 1.0
 
@@ -102,10 +102,10 @@ def test_export_surface_and_label_map(app, tmp_path):
     from workbench.imaging.io import read_surface, read_volume
 
     app.state.step_once().result(10.0)
-    app.surface_path.value = str(tmp_path / "out.ply")
-    app.labels_path.value = str(tmp_path / "out.nii.gz")
-    press(app.export_surface_button)
-    press(app.export_labels_button)
+    app.session_panel.surface_path.value = str(tmp_path / "out.ply")
+    app.session_panel.labels_path.value = str(tmp_path / "out.nii.gz")
+    press(app.session_panel.export_surface_button)
+    press(app.session_panel.export_labels_button)
     v, f = read_surface(tmp_path / "out.ply")
     assert np.allclose(v, app.state.frame.vertices, atol=1e-4)
     lab = read_volume(tmp_path / "out.nii.gz")
@@ -126,7 +126,7 @@ def test_auto_align_button_runs_the_similarity_prealignment(app):
     model = app.state.model
     before = mhd(model.vertices, tgt.vertices, model.faces, tgt.faces)
     n = len(model.commands)
-    press(app.align_button)
+    press(app.segment_panel.align_button)
     assert _wait(lambda: len(model.commands) > n, 30.0)
     assert model.commands[-1].name == "prealign" and model.commands[-1].args["method"] == "similarity"
     assert _wait(lambda: np.array_equal(app.state.frame.vertices, model.vertices))  # the view shows the pose
@@ -182,13 +182,14 @@ def blob_cohort(tmp_path_factory):
 
 
 def test_load_example_with_a_shape_prior_from_the_other_subjects(blob_cohort, tmp_path):
+    from workbench.app.panels.load import PRIOR_BLEND_DEFAULT
     from workbench.app.state import WorkbenchState
-    from workbench.app.view import PRIOR_BLEND_DEFAULT, WorkbenchApp
+    from workbench.app.view import WorkbenchApp
     from workbench.sessions.replay import replay
 
     app = WorkbenchApp(WorkbenchState(), port=0, cohort_dir=blob_cohort, work_dir=tmp_path)
     try:
-        assert app.example_prior.value is True  # on by default when a cohort is offered
+        assert app.load_panel.example_prior.value is True  # on by default when a cohort is offered
         app.load_example("F03", "F01", prior=True)
         model = app.state.model
         prior = model.source.prior
@@ -208,17 +209,17 @@ def test_load_example_with_a_shape_prior_from_the_other_subjects(blob_cohort, tm
         for name, value in PROTOCOL_ENGINE.items():
             assert getattr(model.params, name) == value, name
         assert model.params.profile_length == 20 and model.params.similarity == "region"
-        assert "prior_blend" in app.param_inputs
+        assert "prior_blend" in app.segment_panel.param_inputs
         # the outlier rule is shown; it refuses image steps past the best shift with a message, the model
         # keeps its parameters, and with the rule off the longer step is accepted
-        assert app.param_inputs["prior_outlier_mm"].value == PROTOCOL_ENGINE["prior_outlier_mm"] > 0
-        app.param_inputs["alpha_e"].value = 1.5
+        assert app.segment_panel.param_inputs["prior_outlier_mm"].value == PROTOCOL_ENGINE["prior_outlier_mm"] > 0
+        app.segment_panel.param_inputs["alpha_e"].value = 1.5
         assert _wait(lambda: "alpha_e <= 1" in (app.segment_panel.last_error or ""))
         assert app.state.params.alpha_e == PROTOCOL_ENGINE["alpha_e"]
-        assert _wait(lambda: app.param_inputs["alpha_e"].value == PROTOCOL_ENGINE["alpha_e"])
-        app.param_inputs["prior_outlier_mm"].value = 0.0
+        assert _wait(lambda: app.segment_panel.param_inputs["alpha_e"].value == PROTOCOL_ENGINE["alpha_e"])
+        app.segment_panel.param_inputs["prior_outlier_mm"].value = 0.0
         assert _wait(lambda: app.state.params.prior_outlier_mm == 0.0)
-        app.param_inputs["alpha_e"].value = 1.5
+        app.segment_panel.param_inputs["alpha_e"].value = 1.5
         assert _wait(lambda: app.state.params.alpha_e == 1.5)
         model.apply("set_params", alpha_e=PROTOCOL_ENGINE["alpha_e"],
                     prior_outlier_mm=PROTOCOL_ENGINE["prior_outlier_mm"])
@@ -234,13 +235,12 @@ def test_load_example_with_a_shape_prior_from_the_other_subjects(blob_cohort, tm
         back = replay(path)  # the prior is read back from the work folder; bit for bit
         assert back.source.prior.sha256() == prior.sha256()
         assert back.params.prior_outlier_mm > 0 and np.array_equal(back.vertices, model.vertices)
-        # without the prior: thesis defaults (but springs with hysteresis), no prior
+        # without the prior: the validated preset without its prior settings
         app.load_example("F03", "F01", prior=False)
-        assert app.state.model.source.prior is None and app.state.model.params.prior_blend == 0.0
+        assert app.state.model.source.prior is None and app.state.model.params.prior_fallback == "template"
         assert app.state.model.params.appearance == "source"
-        from workbench.app.state import SPRING_HYSTERESIS_MM
-        from workbench.segmentation import EngineParams
-        assert app.state.model.params == EngineParams(spring_hysteresis_mm=SPRING_HYSTERESIS_MM)
-        assert app.param_inputs["spring_hysteresis_mm"].value == SPRING_HYSTERESIS_MM
+        from workbench.segmentation.params import VALIDATED_ENGINE, preset_params
+        assert app.state.model.params == preset_params("validated", prior=False)
+        assert app.segment_panel.param_inputs["spring_hysteresis_mm"].value == VALIDATED_ENGINE["spring_hysteresis_mm"]
     finally:
         app.stop()

@@ -49,7 +49,6 @@ def built(app_panels) -> tuple[Any, Any, Any]:
     v, f = ellipsoid_surface()
     panels.modelling.set_surface(v, f, "ellipsoid")
     panels.modelling.element_size.value = COARSE
-    panels.modelling.method.value = "registered generic model"
     panels.modelling.subject_options = QUICK_REGISTRATION
     model = panels.modelling.build_from_gui().result(120)
     return app, panels, model

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from workbench.app.panels.modelling import build_model, quality_markdown, ray_fibre_distances
+from workbench.app.panels.modelling import quality_markdown
 from workbench.errors import InputError
+from workbench.modelling import build_model, ray_fibre_distances
 from workbench.muscles.fibres import FibreBundle, MuscleSet
 
 from .conftest import AXES, COARSE, ellipsoid_surface
@@ -58,18 +59,49 @@ def test_build_gives_a_valid_mesh_of_the_surface_volume_and_its_quality_table(bu
     assert "registered generic surface" in panels.modelling.status.content
 
 
-def test_fast_bounding_box_method_carries_every_bundle_over():
-    v, f = ellipsoid_surface()
-    model = build_model(v, f, 10.0, method="bbox")
-    counts = model.membership_counts()
-    assert len(counts) == 21 and sum(c > 0 for c in counts.values()) >= 18
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    for b in model.editor.muscles.bundles:  # fibres inside the surface's box (styloid ends excepted)
-        if not b.name.startswith("STY"):
-            pts = np.vstack(b.fibres)
-            assert np.all((pts >= lo - 1e-6) & (pts <= hi + 1e-6))
-    with pytest.raises(InputError):
-        build_model(v, f, 10.0, method="magic")
+def test_the_generic_model_as_a_source_and_the_view_controls(tmp_path):
+    from .conftest import make_app
+
+    app, panels = make_app(tmp_path)
+    m = panels.modelling
+    try:
+        m.source.value = "built-in generic model"
+        model = m.build_from_gui().result(120)
+        assert model.mesh.n_elements == 504 and len(model.bundle_names) == 21
+        # every bundle drawn in its group's palette colour; the legend names every group once
+        assert "GGP" in m.legend.content and m.legend.content.count("<b>") == 11
+        # isolate: only that bundle's fibres and members are drawn; show all brings every one back
+        m.select("HG_R", 0)  # the selected fibre is drawn apart
+        sel = len(model.editor.muscles.bundle("HG_R").fibres[0]) - 1
+        m.isolate("HG_L")
+        n_hg = sum(len(f) - 1 for f in model.editor.muscles.bundle("HG_L").fibres)
+        assert m._nodes["fibres"].points.shape[0] == n_hg
+        assert m._nodes["members"].points.shape[0] == model.membership_counts()["HG_L"]
+        assert "<s>GGP_L</s>" in m.legend.content
+        m.show_all()
+        total = sum(len(f) - 1 for b in model.editor.muscles.bundles for f in b.fibres)
+        assert m._nodes["fibres"].points.shape[0] + m._nodes["selected"].points.shape[0] == total
+        assert m._nodes["selected"].points.shape[0] == sel
+        m.set_visible("SL", False)
+        sl = sum(len(f) - 1 for f in model.editor.muscles.bundle("SL").fibres)
+        assert m._nodes["fibres"].points.shape[0] == total - sel - sl
+        with pytest.raises(InputError):
+            m.isolate("NOPE")
+        # mesh styles
+        m.mesh_style.value = "wireframe"
+        assert m._nodes["mesh"].wireframe and m._nodes["mesh"].visible
+        m.mesh_style.value = "hidden"
+        assert not m._nodes["mesh"].visible
+        # the selected fibre: drawn apart with its control points; bundle, length and elements shown
+        m.select("GGP_L", 1, 2)
+        f = model.editor.muscles.bundle("GGP_L").fibres[1]
+        assert m._nodes["selected"].points.shape[0] == len(f) - 1 and m._nodes["points"].points.shape[0] == len(f)
+        length = float(np.linalg.norm(np.diff(f, axis=0), axis=1).sum())
+        assert f"length {length:.1f} mm" in m.selection.content and "GGP_L" in m.selection.content
+        assert np.allclose(m.gizmo.position, f[2])
+    finally:
+        panels.close()
+        app.stop()
 
 
 def test_ray_fibre_distance_hand_values():
@@ -184,6 +216,8 @@ def test_bad_inputs_are_reported_and_leave_the_model(built, tmp_path):
         build_model(v, f, 30.0)  # coarser than the surface is thin
     with pytest.raises(InputError):
         build_model(v, f, -1.0)
+    with pytest.raises(InputError):
+        build_model(v[:, :2], f, 5.0)
     m.source.value = "surface file"
     m.surface_path.value = str(tmp_path / "missing.ply")
     assert m._guard(m.build_from_gui) is None
@@ -225,4 +259,75 @@ def test_saved_fibre_session_replays_to_the_same_muscle_set(built):
     again = replay(session_path)
     assert again.state_sha256() == model.editor.state_sha256()
     assert MS.load(muscles_path).to_json() == model.editor.muscles.to_json()
+    m.undo().result(30)
+
+
+def test_fibre_sets_load_into_the_tab_and_a_misfit_is_refused(tmp_path):
+    from workbench.muscles.fibres import with_fibres
+
+    from .conftest import make_app
+
+    app, panels = make_app(tmp_path)
+    m = panels.modelling
+    try:
+        m.source.value = "built-in generic model"
+        model = m.build_from_gui().result(120)
+        b = model.muscles.bundle("GGA_R")
+        moved = model.muscles.with_bundle(with_fibres(b, [f + [0.0, 2.0, 0.0] for f in b.fibres]))
+        good = moved.save(tmp_path / "moved.json")
+        new = m.load_fibres(str(good)).result(60)
+        assert m.model is new and new.muscles.to_json() == moved.to_json()
+        assert not new.editor.can_undo  # a loaded set starts a new editing session
+        far = moved.with_bundle(with_fibres(b, [f + [0.0, 0.0, 90.0] for f in b.fibres]))
+        bad = far.save(tmp_path / "far.json")
+        assert m._guard(lambda: m.load_fibres(str(bad))) is not None
+        m._pool.submit(lambda: None).result(30)
+        assert "fibre 0 of GGA_R does not fit" in (m.last_error or "")
+        assert m.model is new  # refused: the model is unchanged
+    finally:
+        panels.close()
+        app.stop()
+
+
+def _crossings_by_hand(fibre: np.ndarray, axis: int, position: float) -> list[np.ndarray]:
+    """Where a polyline crosses the plane x[axis] = position, segment by segment."""
+    out = []
+    for p, q in zip(fibre[:-1], fibre[1:]):
+        a, b = p[axis] - position, q[axis] - position
+        if a * b < 0:
+            out.append(p + a / (a - b) * (q - p))
+    return out
+
+
+def test_the_2d_panes_show_where_the_fibres_cross_their_slices(built):
+    """The panes hold the crossing points of the visible bundles' fibres with their slices, in the bundles'
+    colours; a moved fibre's crossings move with it and a hidden bundle's go."""
+    from workbench.app.panels.modelling import bundle_color
+
+    app, panels, model = built
+    m = panels.modelling
+    m.show_all()
+    bundle = model.editor.muscles.bundle("GGP_L")
+    fibre = bundle.fibres[0].copy()
+    z = float(np.median(fibre[:, 2])) + 0.123  # between the fibres' points
+    app.panes.cursor[:] = [0.0, 0.0, z]  # the axial slice through the fibre
+    m._refresh_fibres()
+    pts, cols = app.panes.fibre_crossings("axial")
+    colour = np.asarray(bundle_color("GGP_L"))
+    expected = _crossings_by_hand(fibre, 2, z)
+    assert expected
+    for e in expected:
+        d = np.linalg.norm(pts - e, axis=1)
+        assert d.min() < 1e-9 and np.array_equal(cols[np.argmin(d)], colour)
+    # hiding the bundle removes exactly its crossings
+    own = sum(len(_crossings_by_hand(f, 2, z)) for f in bundle.fibres)
+    m.set_visible("GGP_L", False)
+    assert len(app.panes.fibre_crossings("axial")[0]) == len(pts) - own
+    m.show_all()
+    m.select("GGP_L", 0)
+    m.offset.value = (4.0, 0.0, 0.0)
+    m.move_selected().result(30)
+    moved, _ = app.panes.fibre_crossings("axial")
+    for e in expected:
+        assert np.linalg.norm(moved - (e + [4.0, 0.0, 0.0]), axis=1).min() < 1e-9
     m.undo().result(30)

@@ -1,42 +1,24 @@
-"""Headless Chromium: build an FE model in the Model tab, pick a fibre with Shift+click, move it, screenshot."""
+"""Headless Chromium: the generic FE model in the Model tab, pick a fibre with Shift+click, move it, screenshot."""
 
 from __future__ import annotations
 
 import os
 import shutil
-import time
 
 import numpy as np
 import pytest
 
 from workbench.app import geometry as geo
 
+from .browser_helpers import CHROMIUM, FLAGS
+from .browser_helpers import idle as _idle
+from .browser_helpers import wait as _wait
 from .conftest import ellipsoid_surface, make_app
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM = "/usr/bin/chromium"
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 #: the screenshot is written into the test's own folder; the README's pictures come from an explicit command
 FIGURE_NAME = "model_panel.png"
-
-
-def _wait(page, predicate, timeout: float = 20.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        page.wait_for_timeout(50)
-    return bool(predicate())
-
-
-def _idle(page, frames: int = 5, limit: float = 0.25, timeout: float = 20.0) -> None:
-    ok, end = 0, time.monotonic() + timeout
-    while ok < frames and time.monotonic() < end:
-        t = time.monotonic()
-        page.evaluate("() => new Promise(r => requestAnimationFrame(() => r()))")
-        ok = ok + 1 if time.monotonic() - t < limit else 0
 
 
 def test_build_pick_and_move_a_fibre_in_the_browser(tmp_path):
@@ -60,16 +42,16 @@ def test_build_pick_and_move_a_fibre_in_the_browser(tmp_path):
         _idle(page)
 
         page.get_by_role("tab", name="Model").click()
-        m.element_size.value = 8.0
-        m.method.value = "bounding-box map (fast)"
+        m.source.value = "built-in generic model"
         page.get_by_role("button", name="Build FE model").click()
         assert _wait(page, lambda: m.model is not None and "mesh" in m._nodes and not m.build_button.disabled, 60)
         model = m.model
         # look at the model from the front-left, above
+        centre = model.mesh.nodes.mean(axis=0)
         with client.atomic():
             client.camera.up_direction = (0.0, 0.0, 1.0)
-            client.camera.position = (-60.0, 75.0, 60.0)
-            client.camera.look_at = (0.0, 0.0, 0.0)
+            client.camera.position = tuple(centre + [-60.0, 75.0, 60.0])
+            client.camera.look_at = tuple(centre)
         want = -np.array([-90.0, 110.0, 90.0]) / np.linalg.norm([-90.0, 110.0, 90.0])
 
         def facing() -> bool:  # the browser reported the new pose (OpenCV: camera +z is forward)
@@ -122,6 +104,7 @@ def test_build_pick_and_move_a_fibre_in_the_browser(tmp_path):
         # move it with the button; membership follows
         before = {k: v.copy() for k, v in model.editor.membership.elements.items()}
         m.offset.value = (0.0, 0.0, 8.0)
+        page.get_by_text("Edit by numbers").click()  # the fold of the typed edits
         page.get_by_role("button", name="Move fibre by offset").click()
         assert _wait(page, lambda: model.editor.can_undo, 20), m.last_error
         m._pool.submit(lambda: None).result(30)

@@ -26,6 +26,29 @@ FLAGS = [
     "--disable-sync",
 ]
 VIEWPORT = {"width": 1280, "height": 800}
+#: installed in the page before its scripts run: records, in ms since the epoch (the clock ``time.time``
+#: reads), every pointer event, every message the viser client receives (its websocket runs in a worker,
+#: which posts each one to the page) and the start of every animation frame
+PROBE = """
+(() => {
+  const now = () => performance.timeOrigin + performance.now();
+  const keep = (a, x) => { a.push(x); if (a.length > 20000) a.splice(0, 10000); };
+  const wb = window.__wb = {pointer: [], messages: [], frames: []};
+  for (const t of ['pointerdown', 'pointerup']) {
+    window.addEventListener(t, e => keep(wb.pointer, [t, now()]), true);
+  }
+  const hook = (Base) => class extends Base {
+    constructor(...args) {
+      super(...args);
+      this.addEventListener('message', () => keep(wb.messages, now()));
+    }
+  };
+  if (window.Worker) window.Worker = hook(window.Worker);
+  if (window.WebSocket) window.WebSocket = hook(window.WebSocket);
+  const tick = (t) => { keep(wb.frames, performance.timeOrigin + t); requestAnimationFrame(tick); };
+  requestAnimationFrame(tick);
+})();
+"""
 
 
 def launch(user_dir: str) -> tuple[Any, Any]:
@@ -42,13 +65,32 @@ def launch(user_dir: str) -> tuple[Any, Any]:
     return pw, ctx
 
 
-class BrowserPage:
-    """One Chromium page showing one :class:`~workbench.app.view.WorkbenchApp`."""
+#: a style that keeps notifications off the page (they would take clicks meant for the canvas)
+HIDE_NOTIFICATIONS = """
+(() => {
+  const css = '[role=alert], .mantine-Notification-root, .mantine-Notifications-root { display: none !important; }';
+  const add = () => { const s = document.createElement('style'); s.textContent = css; document.head.appendChild(s); };
+  if (document.head) add(); else document.addEventListener('DOMContentLoaded', add);
+})();
+"""
 
-    def __init__(self, context: Any, app: Any) -> None:
+
+class BrowserPage:
+    """One Chromium page showing one :class:`~workbench.app.view.WorkbenchApp`.
+
+    hide_notifications: keep notifications off the page from the start (a scripted session that clicks
+    the canvas); otherwise each click first hides the ones shown.
+    """
+
+    def __init__(self, context: Any, app: Any, hide_notifications: bool = False) -> None:
         self.app = app
         self.page = context.new_page()
+        self.page.add_init_script(PROBE)
+        self.hide_notifications = hide_notifications
+        if hide_notifications:
+            self.page.add_init_script(HIDE_NOTIFICATIONS)
         self.client: Any = None
+        self._box: dict[str, float] | None = None
 
     def close(self) -> None:
         self.page.close()
@@ -84,8 +126,12 @@ class BrowserPage:
             self.page.evaluate("() => new Promise(r => requestAnimationFrame(() => r()))")
             ok = ok + 1 if time.monotonic() - t < limit else 0
 
-    def canvas_box(self) -> dict[str, float]:
-        return self.page.locator("canvas").first.bounding_box()
+    def canvas_box(self, cached: bool = True) -> dict[str, float]:
+        """The canvas's box on the page (px); the viewport is fixed, so it is read once unless ``cached``
+        is False."""
+        if self._box is None or not cached:
+            self._box = dict(self.page.locator("canvas").first.bounding_box())
+        return self._box
 
     def to_pixels(self, points: np.ndarray) -> np.ndarray:
         """(n, 3) world mm -> (n, 2) page pixels through the client's current camera."""
@@ -104,7 +150,8 @@ class BrowserPage:
 
     def click_world(self, point: np.ndarray, modifiers: list[str] | None = None) -> tuple[float, float]:
         """Click the page where scene point (3,) is drawn (with keys held, e.g. ["Shift"])."""
-        self.close_notifications()  # a notification (e.g. the software-WebGL notice) would take the click
+        if not self.hide_notifications:
+            self.close_notifications()  # a notification (e.g. the software-WebGL notice) would take the click
         x, y = self.to_pixels(np.asarray(point)[None])[0]
         for k in modifiers or []:
             self.page.keyboard.down(k)
@@ -117,7 +164,8 @@ class BrowserPage:
 
     def drag_world(self, start: np.ndarray, end: np.ndarray, steps: int = 8) -> None:
         """Press at scene point ``start``, move to ``end`` in ``steps`` and release (a left-button drag)."""
-        self.close_notifications()
+        if not self.hide_notifications:
+            self.close_notifications()
         (x0, y0), (x1, y1) = self.to_pixels(np.stack([np.asarray(start), np.asarray(end)]))
         self.page.mouse.move(float(x0), float(y0))
         self.page.mouse.down()
@@ -130,6 +178,36 @@ class BrowserPage:
             "() => document.querySelectorAll('[role=alert], .mantine-Notification-root, .mantine-Notifications-root')"
             ".forEach(e => { e.style.display = 'none'; })"
         )
+
+    def probe(self) -> dict[str, Any]:
+        """What the page recorded (see :data:`PROBE`): ``pointer`` [(type, ms)], ``messages`` [ms],
+        ``frames`` [ms], ms since the epoch."""
+        return dict(self.page.evaluate("() => window.__wb"))
+
+    def first_visible(self, since_s: float, probe: dict[str, Any] | None = None) -> float | None:
+        """Wall-clock s (``time.time``) when the page had drawn what the server sent at ``since_s``: the end
+        of the first animation frame that began after the first message that arrived after ``since_s``
+        (the frame after it begins then). None if the page has not recorded that yet."""
+        rec = self.probe() if probe is None else probe
+        t = 1e3 * since_s
+        msg = next((m for m in rec["messages"] if m >= t), None)
+        if msg is None:
+            return None
+        later = [f for f in rec["frames"] if f > msg]
+        return None if len(later) < 2 else later[1] / 1e3
+
+    def first_message(self, since_s: float, probe: dict[str, Any] | None = None) -> float | None:
+        """Wall-clock s when the page handled the first message from the server after ``since_s``."""
+        rec = self.probe() if probe is None else probe
+        msg = next((m for m in rec["messages"] if m >= 1e3 * since_s), None)
+        return None if msg is None else msg / 1e3
+
+    def last_pointer(self, kind: str = "pointerup", before_s: float | None = None,
+                     probe: dict[str, Any] | None = None) -> float | None:
+        """Wall-clock s of the page's last pointer event of ``kind`` (before ``before_s`` if given)."""
+        rec = self.probe() if probe is None else probe
+        times = [t / 1e3 for k, t in rec["pointer"] if k == kind and (before_s is None or t / 1e3 <= before_s)]
+        return times[-1] if times else None
 
     def wait_for(self, predicate: Any, timeout: float = 10.0) -> bool:
         end = time.monotonic() + timeout

@@ -11,6 +11,7 @@ Session tab, and measures what the figures need. Used by the browser test and th
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import statistics
 import time
@@ -22,24 +23,29 @@ from typing import Any
 import numpy as np
 
 from workbench.app import geometry as geo
-from workbench.app.browser import BrowserPage
+from workbench.app.browser import HIDE_NOTIFICATIONS, BrowserPage
 from workbench.app.panes import PANES_2D
 from workbench.types import FloatArray
 
 log = logging.getLogger(__name__)
 
-#: a surface has settled when its distance to the gesture's point is within this (mm) of its value at the
-#: end of SETTLE_WATCH_S seconds after the gesture
+#: a surface has settled when its distance to the gesture's point is within this (mm) of its value once
+#: the loop has paused again after the gesture (it runs until converged, or SETTLE_ITERATIONS), watched for
+#: at most SETTLE_WATCH_S seconds
 SETTLE_MM = 0.2
-SETTLE_WATCH_S = 2.0
+SETTLE_WATCH_S = 10.0
 
 
 @dataclass
 class Gesture:
     """One gesture of the session: kind ("point" | "drag"), pane, the expert's point (3,) mm, the
-    voxel the server got, the expected voxel; times in s: from the mouse event (``latency_s``) and from its
-    arrival at the server (``server_latency_s``) to the first push to the browser that draws it, and until
-    the surface settled."""
+    voxel the server got, the expected voxel; times in s: ``latency_s`` from the mouse event (the page's
+    pointer-up) to the first visible update (the end of the page's first animation frame after the
+    gesture's preview reached it); ``server_latency_s`` from the mouse event until the server had sent the
+    preview; ``engine_s`` from the mouse event until the server had sent the first surface the engine
+    computed with the gesture; ``settle_s`` from the mouse event until the surface settled; ``message_s``
+    from the mouse event until the page handled the first message after the preview was sent (the rest of
+    ``latency_s`` is the page drawing)."""
 
     kind: str
     pane: str
@@ -49,6 +55,8 @@ class Gesture:
     latency_s: float | None
     server_latency_s: float | None
     settle_s: float | None
+    engine_s: float | None = None
+    message_s: float | None = None
 
 
 @dataclass
@@ -79,17 +87,40 @@ class SessionFigures:
         return float(statistics.median(vals)) if vals else float("nan")
 
     @property
+    def message_median_s(self) -> float:
+        vals = [g.message_s for g in self.gestures if g.message_s is not None]
+        return float(statistics.median(vals)) if vals else float("nan")
+
+    @property
+    def engine_median_s(self) -> float:
+        vals = [g.engine_s for g in self.gestures if g.engine_s is not None]
+        return float(statistics.median(vals)) if vals else float("nan")
+
+    @property
     def settle_median_s(self) -> float:
         vals = [g.settle_s for g in self.gestures if g.settle_s is not None]
         return float(statistics.median(vals)) if vals else float("nan")
+
+    def as_dict(self) -> dict[str, Any]:
+        """The figures as plain numbers (JSON), times in s, with the medians."""
+        out: dict[str, Any] = {k: getattr(self, k) for k in (
+            "dice_start", "mhd_start", "dice_before", "mhd_before", "dice_after", "mhd_after", "segment_s",
+            "wall_s")}
+        out.update(latency_median_s=self.latency_median_s, server_latency_median_s=self.server_latency_median_s,
+                   engine_median_s=self.engine_median_s, message_median_s=self.message_median_s,
+                   settle_median_s=self.settle_median_s,
+                   gestures=[dataclasses.asdict(g) for g in self.gestures])
+        return out
 
     def summary(self) -> str:
         return (f"Dice {self.dice_start:.3f} at the start, {self.dice_before:.3f} after Segment, "
                 f"{self.dice_after:.3f} after {len(self.gestures)} gestures; MHD {self.mhd_start:.2f} -> "
                 f"{self.mhd_before:.2f} -> {self.mhd_after:.2f} mm; Segment {self.segment_s:.1f} s; whole "
-                f"session {self.wall_s:.1f} s; click -> first update median {1e3 * self.latency_median_s:.0f} ms "
-                f"(from its arrival at the server {1e3 * self.server_latency_median_s:.0f} ms); "
-                f"surface settled median {self.settle_median_s:.2f} s")
+                f"session {self.wall_s:.1f} s; mouse event -> first visible update median "
+                f"{1e3 * self.latency_median_s:.0f} ms (preview sent by the server after "
+                f"{1e3 * self.server_latency_median_s:.0f} ms, handled by the page after "
+                f"{1e3 * self.message_median_s:.0f} ms, the engine's first surface sent after "
+                f"{1e3 * self.engine_median_s:.0f} ms); surface settled median {self.settle_median_s:.2f} s")
 
 
 def _metrics(app: Any) -> tuple[float, float]:
@@ -99,16 +130,17 @@ def _metrics(app: Any) -> tuple[float, float]:
 
 def _settle_time(bp: BrowserPage, app: Any, point: np.ndarray, since: float, window: float = SETTLE_WATCH_S
                  ) -> float:
-    """Seconds from ``since`` (the gesture's arrival at the server) until the shown surface's distance to
-    ``point`` (3,) mm, the gesture's target, came within SETTLE_MM of its distance at the end of a
-    ``window`` s watch that starts now."""
+    """Seconds from ``since`` (monotonic s: the mouse event) until the shown surface's distance to
+    ``point`` (3,) mm, the gesture's target, came within SETTLE_MM of its final distance: the one shown
+    once the loop has paused again and its last frame was pushed (or after a ``window`` s watch)."""
     samples: list[tuple[float, float]] = []
     end = time.monotonic() + window
     while True:
-        f = app._frame
+        done = not app.state.running and app.flush(0.0)
+        f = app.shown_frame
         if f is not None:
             samples.append((time.monotonic(), float(np.min(np.linalg.norm(f.vertices - point, axis=1)))))
-        if time.monotonic() >= end:
+        if done or time.monotonic() >= end:
             break
         bp.page.wait_for_timeout(30)
     final = samples[-1][1]
@@ -158,6 +190,9 @@ def run_expert_session(bp: BrowserPage, app: Any, truth_vertices: np.ndarray, tr
 
     t_start = time.monotonic()
     paused = 0.0
+    if not bp.hide_notifications:
+        bp.hide_notifications = True  # the session clicks the canvas: notifications stay off the page
+        bp.page.add_init_script(HIDE_NOTIFICATIONS)
     bp.open()
     log.info("page open after %.1f s", time.monotonic() - t_start)
     page = bp.page
@@ -193,6 +228,8 @@ def run_expert_session(bp: BrowserPage, app: Any, truth_vertices: np.ndarray, tr
         point = np.asarray(c.point, dtype=np.float64)
         pane = c.axis
         show_slice_of(bp, app, pane, point)
+        # as a person does, look at the slice before clicking: the page has drawn it (or 5 s passed)
+        bp.wait_idle(frames=3, limit=0.1, timeout=5.0)
         expected = state.locate_click(point, pane).voxel
         n = len(app.clicks)
         contour = app.panes.contour(pane).reshape(-1, 3)
@@ -208,15 +245,30 @@ def run_expert_session(bp: BrowserPage, app: Any, truth_vertices: np.ndarray, tr
         assert ev.error is None, ev.error
         assert ev.future is not None
         result = ev.future.result(10.0)
-        latency = _first_shown(app, int(result), t0) if isinstance(result, int) else None
-        server_latency = None if latency is None else latency - (ev.time - t0)
-        settle = _settle_time(bp, app, point, ev.time)
-        log.info("gesture %d (%s on %s): latency %s s, settled %s s", i + 1, "drag" if drag else "click", pane,
-                 latency, settle)
+        # times of the mouse event and of the first visible update, as the page recorded them (wall clock)
+        wall_minus_mono = time.time() - time.monotonic()
+        mouse = visible = message = None
+        if ev.shown_wall is not None:
+            assert bp.wait_for(lambda ev=ev: bp.first_visible(ev.shown_wall) is not None, 5.0), \
+                "the page never drew the gesture's preview"
+            rec = bp.probe()
+            mouse = bp.last_pointer("pointerup", ev.shown_wall, rec)
+            visible = bp.first_visible(ev.shown_wall, rec)
+            message = bp.first_message(ev.shown_wall, rec)
+        latency = None if mouse is None or visible is None else visible - mouse
+        server_latency = None if mouse is None or ev.shown_wall is None else ev.shown_wall - mouse
+        engine = _first_shown(app, int(result), t0) if isinstance(result, int) else None
+        engine_s = None if engine is None or mouse is None else t0 + engine + wall_minus_mono - mouse
+        t_mouse = t0 if mouse is None else mouse - wall_minus_mono
+        settle = _settle_time(bp, app, point, t_mouse)
+        log.info("gesture %d (%s on %s): first visible update %s s after the mouse event (preview sent %s s, "
+                 "engine %s s), settled %s s", i + 1, "drag" if drag else "click", pane, latency, server_latency,
+                 engine_s, settle)
         figures.gestures.append(Gesture("drag" if drag else "point", pane,
                                         (float(point[0]), float(point[1]), float(point[2])),
                                         ev.hit.voxel if ev.hit is not None else None, expected, latency,
-                                        server_latency, settle))
+                                        server_latency, settle, engine_s,
+                                        None if message is None or mouse is None else message - mouse))
     page.wait_for_timeout(500)
     figures.dice_after, figures.mhd_after = _metrics(app)
     if shot is not None:
@@ -233,8 +285,8 @@ def run_expert_session(bp: BrowserPage, app: Any, truth_vertices: np.ndarray, tr
         field_ = page.locator("xpath=//*[text()='Session file']/following::input[1]")
         field_.fill(str(save_path))
         field_.press("Tab")
-        assert bp.wait_for(lambda: app.session_path.value == str(save_path), 5.0)
-    session = Path(app.session_path.value)
+        assert bp.wait_for(lambda: app.session_panel.session_path.value == str(save_path), 5.0)
+    session = Path(app.session_panel.session_path.value)
     if session.exists():
         session.unlink()
     page.get_by_role("button", name="Save session").click()

@@ -46,6 +46,8 @@ DRAG_COLOR = (120, 255, 120)
 OUTSIDE_COLOR = (255, 80, 80)
 INSIDE_COLOR = (80, 255, 120)
 MESH_COLOR = (235, 120, 90)
+#: a point drawn on the panes: (world position (3,) mm, RGB colour)
+Mark = tuple[np.ndarray, tuple[int, int, int]]
 
 
 def screen_axes(axis: str, radiological: bool = True) -> tuple[FloatArray, FloatArray]:
@@ -263,10 +265,16 @@ class BoardPanes:
         self._vertices: FloatArray | None = None
         self._faces: np.ndarray | None = None
         self._labels: dict[str, list[viser.LabelHandle]] = {}
+        #: the marks last drawn with :meth:`update_marks` (a preview adds to them without keeping its own)
+        self._marks: list[Mark] = []
         #: size of the 3D pane's content per anatomy mm
         self.view3d_scale = 1.0
         #: called with (pane, image handle) whenever a 2D pane's image node is (re)created
         self.on_image: Callable[[str, viser.ImageHandle], None] | None = None
+        #: muscle fibres shown where they cross each 2D pane's slice (:meth:`set_fibres`)
+        self._fibre_segments: FloatArray | None = None
+        self._fibre_colors: np.ndarray | None = None
+        self._fibre_nodes: dict[str, viser.PointCloudHandle] = {}
 
     # --- volume and slices -------------------------------------------------------------------------
     def show_volume(self, volume: Volume, radiological: bool = True) -> None:
@@ -291,6 +299,9 @@ class BoardPanes:
 
     def clear(self) -> None:
         """Remove every node of the board."""
+        for fh in self._fibre_nodes.values():
+            fh.remove()
+        self._fibre_nodes.clear()
         for node in self.panes.values():
             for h in (node.image, node.contour, node.marks):
                 h.remove()
@@ -407,6 +418,7 @@ class BoardPanes:
         node.shown = rgb
         self._render_plane3d(pane, view)
         self._update_contour(pane)
+        self._update_fibres(pane)
 
     def _render_plane3d(self, pane: str, view: slicing.SliceView) -> None:
         """The slice as a plane in the 3D pane (both faces), at anatomy coordinates."""
@@ -518,9 +530,59 @@ class BoardPanes:
         for pane in self.panes:
             self._update_contour(pane)
 
+    # --- fibres ------------------------------------------------------------------------------------
+    def set_fibres(self, segments: np.ndarray | None, colors: np.ndarray | None = None) -> None:
+        """Muscle fibres to show in the 2D panes as the points where they cross each pane's slice.
+
+        segments (k, 2, 3) world mm (the fibre polylines cut into segments), colors (k, 3) uint8 (each
+        segment's bundle colour); None hides them.
+        """
+        if segments is None or len(segments) == 0:
+            self._fibre_segments = self._fibre_colors = None
+        else:
+            self._fibre_segments = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
+            cols = np.zeros((len(self._fibre_segments), 3), np.uint8) if colors is None else colors
+            self._fibre_colors = np.asarray(cols, dtype=np.uint8).reshape(-1, 3)
+        for pane in self.panes:
+            self._update_fibres(pane)
+
+    def fibre_crossings(self, pane: str) -> tuple[FloatArray, np.ndarray]:
+        """Crossing points (m, 3) world mm of the fibres with a pane's slice and their colours (m, 3)."""
+        from workbench.modelling.crossings import plane_crossings
+
+        if self._fibre_segments is None or self._fibre_colors is None:
+            return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
+        k = geo.AXIS_INDEX[pane]
+        pts, idx = plane_crossings(self._fibre_segments, k, float(self.cursor[k]))
+        return pts, self._fibre_colors[idx]
+
+    def _update_fibres(self, pane: str) -> None:
+        if self.geometry is None or self.volume is None or pane not in self.panes:
+            return
+        pts, cols = self.fibre_crossings(pane)
+        node = self._fibre_nodes.get(pane)
+        if not len(pts):
+            if node is not None:
+                node.visible = False
+            return
+        uv = self.geometry.board_to_scene(self.geometry.world_to_pane(pane, pts), "marks").astype(np.float32)
+        size = float(1.2 * np.min(self.volume.spacing))
+        if node is None:
+            self._fibre_nodes[pane] = self.server.scene.add_point_cloud(
+                f"/board/{pane}/fibres", uv, cols, point_size=size, point_shape="diamond", precision="float32")
+        else:
+            node.points = uv
+            node.colors = cols
+            node.visible = True
+
     # --- marks -------------------------------------------------------------------------------------
-    def update_marks(self, marks: list[tuple[np.ndarray, tuple[int, int, int]]]) -> None:
-        """Points (world mm, colour) drawn in each 2D pane whose slice they lie on (within half a voxel)."""
+    def update_marks(self, marks: list[Mark], keep: bool = True) -> None:
+        """Points (world mm, colour) drawn in each 2D pane whose slice they lie on (within half a voxel).
+
+        keep: remember them as the marks a :meth:`preview` adds to (False for the preview itself).
+        """
+        if keep:
+            self._marks = list(marks)
         if self.volume is None or self.geometry is None:
             return
         for pane, node in self.panes.items():
@@ -536,6 +598,15 @@ class BoardPanes:
             node.marks.colors = np.array([c for _, c in on], dtype=np.uint8)
             node.marks.point_size = float(1.5 * np.min(self.volume.spacing))
             node.marks.visible = True
+
+    def preview(self, mark: Mark, vertices: np.ndarray | None = None) -> None:
+        """Draw a gesture at once, before the engine has it: its mark beside the kept ones and, if given,
+        provisional vertex positions (n, 3) mm of the surface (its contours and the 3D mesh); the next
+        :meth:`update_surface` and :meth:`update_marks` replace both."""
+        with self.server.atomic():
+            if vertices is not None:
+                self.update_surface(vertices)
+            self.update_marks([*self._marks, mark], keep=False)
 
     # --- picking -----------------------------------------------------------------------------------
     def pick(self, ray_origin: np.ndarray, ray_direction: np.ndarray) -> tuple[str, FloatArray] | None:

@@ -41,6 +41,19 @@ class LatestPublisher(Generic[T]):
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
+    @property
+    def max_rate_hz(self) -> float:
+        """The highest push rate (1/s); setting it takes effect from the next push."""
+        return 1.0 / self._period
+
+    @max_rate_hz.setter
+    def max_rate_hz(self, hz: float) -> None:
+        if hz <= 0:
+            raise ValueError("max_rate_hz must be positive")
+        with self._cond:
+            self._period = 1.0 / float(hz)
+            self._cond.notify_all()
+
     def offer(self, item: T) -> None:
         """Store ``item`` for pushing (never blocks for long; replaces an unsent item)."""
         with self._cond:

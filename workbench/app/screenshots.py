@@ -10,8 +10,11 @@ Playwright.
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 from pathlib import Path
+
+import numpy as np
 
 NAMES = {"before": "four_panes_after_segment.png", "after": "four_panes_after_gestures.png"}
 
@@ -20,8 +23,10 @@ def _say(*parts: object) -> None:
     print(*parts)  # noqa: T201
 
 
-def take(out: Path, spacing: float = 2.0, budget: int = 10) -> dict[str, Path]:
-    """Run the session and write the two pictures to ``out``; returns {"before"|"after": path}."""
+def take(out: Path, spacing: float = 2.0, budget: int = 10, json_path: Path | None = None) -> dict[str, Path]:
+    """Run the session and write the two pictures to ``out``; returns {"before"|"after": path}.
+
+    json_path: also write the session's figures there (with the headless replay's verdict)."""
     from PIL import Image
 
     from workbench.app.browser import BrowserPage, launch
@@ -54,6 +59,21 @@ def take(out: Path, spacing: float = 2.0, budget: int = 10) -> dict[str, Path]:
         assert truth is not None and truth.vertices is not None and truth.faces is not None
         fig = run_expert_session(bp, app, truth.vertices, truth.faces, budget=budget, shot=shot)
         _say(fig.summary())
+        from workbench.sessions.replay import replay
+
+        assert fig.session_path is not None and fig.final_vertices is not None
+        replayed = replay(fig.session_path)
+        same = bool(np.array_equal(replayed.vertices, fig.final_vertices))
+        _say(f"saved session replayed headlessly: identical bit for bit: {same}")
+        if json_path is not None:
+            import json
+            import os
+
+            record = {"command": "python -m workbench.app.screenshots " + " ".join(sys.argv[1:]),
+                      "cpus": os.cpu_count(), "load_average": os.getloadavg(), "replay_bit_for_bit": same,
+                      **fig.as_dict()}
+            json_path.parent.mkdir(parents=True, exist_ok=True)
+            json_path.write_text(json.dumps(record, indent=1) + "\n")
         bp.close()
     finally:
         ctx.close()
@@ -67,12 +87,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="folder for the PNG files")
     p.add_argument("--spacing", type=float, default=2.0, help="voxel size of the generated subjects, mm")
     p.add_argument("--gestures", type=int, default=10, help="most gestures the simulated expert makes")
+    p.add_argument("--json", default=None, help="also write the session's figures to this JSON file")
     args = p.parse_args(argv)
     import logging
 
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s: %(message)s")
     logging.getLogger("workbench.app.expert_session").setLevel(logging.INFO)
-    for name, path in take(Path(args.out), args.spacing, args.gestures).items():
+    json_path = Path(args.json) if args.json else None
+    for name, path in take(Path(args.out), args.spacing, args.gestures, json_path).items():
         _say(f"{name}: {path}")
     return 0
 

@@ -24,11 +24,6 @@ from workbench.types import FloatArray, StrPath
 
 log = logging.getLogger(__name__)
 
-#: spring hysteresis (mm) of models built without explicit parameters: the thesis' engine defaults
-#: otherwise, but springs that keep their vertex, so clicks do not stream the surface through their point
-#: and fold it (see ``EngineParams.spring_hysteresis_mm``)
-SPRING_HYSTERESIS_MM = 1.0
-
 EventListener = Callable[[str], None]
 
 
@@ -235,8 +230,9 @@ class WorkbenchState:
 
     def build_model(self, params: Any = None) -> None:
         """Create the segmentation model and its loop (paused) from the target and the source."""
-        from workbench.segmentation import EngineParams, SegmentationModel
+        from workbench.segmentation import SegmentationModel
         from workbench.segmentation.loop import EngineLoop
+        from workbench.segmentation.params import preset_params
 
         with self._lock:
             if self.target is None:
@@ -244,7 +240,7 @@ class WorkbenchState:
             if self.source is None:
                 raise InputError("choose a source model first", "source")
             self._drop_model()
-            self.params = params if params is not None else EngineParams(spring_hysteresis_mm=SPRING_HYSTERESIS_MM)
+            self.params = params if params is not None else preset_params("validated")
             inputs = dict(getattr(self.source, "origin", None) or {})
             if self.target_origin:
                 inputs["target"] = dict(self.target_origin)

@@ -43,12 +43,14 @@ class RawClient:
     Parameters
     ----------
     url: websocket address of the viser server.
-    mesh_name: scene node whose vertex updates are recorded.
+    mesh_name: scene node whose vertex updates are recorded (the 3D pane's surface by default).
     """
 
-    def __init__(self, url: str, mesh_name: str = "/mesh") -> None:
+    def __init__(self, url: str, mesh_name: str = "/board/view3d/mesh") -> None:
         self.mesh_name = mesh_name
         self.arrivals: list[MeshArrival] = []
+        #: (monotonic s, node name) of every scene-node update received (any property)
+        self.node_updates: list[tuple[float, str]] = []
         self.frames = 0
         self.bytes = 0
         self._ws = connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None)  # type: ignore[list-item]
@@ -124,7 +126,10 @@ class RawClient:
             buffers.append(raw[offset : offset + n])
             offset += n
         for m in payload.get("messages", ()):
-            if m.get("type") != "SceneNodeUpdateMessage" or m.get("name") != self.mesh_name:
+            if m.get("type") != "SceneNodeUpdateMessage":
+                continue
+            self.node_updates.append((t, str(m.get("name"))))
+            if m.get("name") != self.mesh_name:
                 continue
             v = m.get("updates", {}).get("vertices")
             if isinstance(v, dict) and "__binary_index" in v:

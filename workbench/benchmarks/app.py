@@ -9,8 +9,12 @@ frames a browser would, decodes the mesh's vertex arrays and sends click rays as
 2. Delivery capacity: a producer thread offers new 2502-vertex frames at 200 Hz, faster than any engine;
    the figure is the updates per second that reach the client (the view caps them at 60).
 3. Latency: N clicks on the axial slice while the registration runs; for each, the time from sending the
-   click to receiving the first vertex array computed after the spring took effect (matched by content).
-Prints medians; the machine is shared, so figures are noisy.
+   click to receiving (a) the first update of the board (the gesture's preview: its mark and the
+   provisional contour, drawn before the engine has the gesture) and (b) the first vertex array computed
+   after the spring took effect (matched by content). No browser draws here, so this is the server's and
+   the network's share of the click-to-first-update latency; the browser's drawing comes on top (the
+   expert session measures both, see ``workbench.app.expert_session``).
+Prints medians; the machine is shared, so figures are noisy. ``--json PATH`` also writes them.
 """
 
 from __future__ import annotations
@@ -52,6 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=5.0, help="duration of each rate measurement")
     p.add_argument("--spacing", type=float, default=2.0, help="voxel size of the generated subjects, mm")
     p.add_argument("--mode", choices=("init", "deform"), default="deform")
+    p.add_argument("--json", default=None, help="also write the figures to this JSON file")
     args = p.parse_args(argv)
 
     from workbench.app.demo import load_into, prepare_subjects
@@ -67,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
 
     def recording_push(frame):  # type: ignore[no-untyped-def]
         push(frame)
-        pushed[vertex_digest(frame.vertices)] = (time.monotonic(), frame.iteration)
+        # the 3D pane draws the surface in its own frame: the digest of what is sent
+        pushed[vertex_digest(app.panes._local3d(frame.vertices))] = (time.monotonic(), frame.iteration)
 
     app._publisher._push = recording_push
     client: RawClient | None = None
@@ -93,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         vol = state.target
         z = float(app.panes.cursor[2])
         rng = np.random.default_rng(0)
-        lat_client, lat_server, lat_first = [], [], []
+        lat_client, lat_server, lat_first, lat_preview = [], [], [], []
         lo, hi = vol.bounds()
         c = 0.5 * (lo + hi)
         for _ in range(args.clicks):
@@ -121,6 +127,10 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             first = next(a.time for a in client.arrivals if a.time >= t_send)
             lat_first.append(first - t_send)
+            marks = next((t for t, name in list(client.node_updates)
+                          if t >= t_send and name == "/board/axial/marks"), None)
+            if marks is not None:
+                lat_preview.append(marks - t_send)
             lat_client.append(got[0] - t_send)
             lat_server.append(got[1] - ev.time)
             state.undo().result(10.0)  # keep the mesh from collecting springs
@@ -133,8 +143,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"{len(lat_client)} clicks; server click -> push median {1e3 * statistics.median(lat_server):.1f} ms"
             )
             _say(
-                f"click -> first mesh update of any kind (the spring drawn): median "
-                f"{1e3 * statistics.median(lat_first):.1f} ms"
+                f"click -> first mesh update of any kind: median {1e3 * statistics.median(lat_first):.1f} ms"
+            )
+        if lat_preview:
+            _say(
+                f"click -> the gesture's preview (its mark on the axial pane) received by the client: median "
+                f"{1e3 * statistics.median(lat_preview):.1f} ms (max {1e3 * max(lat_preview):.1f} ms) over "
+                f"{len(lat_preview)} clicks"
             )
 
         # 2. delivery capacity: frames offered at 200 Hz by a producer thread
@@ -161,10 +176,27 @@ def main(argv: list[str] | None = None) -> int:
         _say(
             f"capacity: {cap:.1f} updates/s of {n} vertices reached the client (cap 60); {mb:.1f} MB received"
         )
+        preview_ms = 1e3 * statistics.median(lat_preview) if lat_preview else float("nan")
+        engine_ms = 1e3 * statistics.median(lat_client) if lat_client else float("nan")
         _say(
-            f"targets: click latency <= 100 ms: {'met' if lat_client and statistics.median(lat_client) <= 0.1 else 'NOT met'}; "
-            f">= 30 updates/s: live {'met' if live >= 30 else 'NOT met'}, capacity {'met' if cap >= 30 else 'NOT met'}"
+            f"targets: click -> first update (the preview) <= 100 ms: {'met' if preview_ms <= 100 else 'NOT met'} "
+            f"({preview_ms:.1f} ms); the engine's surface within 1 s: {'met' if engine_ms <= 1000 else 'NOT met'} "
+            f"({engine_ms:.1f} ms); >= 30 updates/s: live {'met' if live >= 30 else 'NOT met'}, capacity "
+            f"{'met' if cap >= 30 else 'NOT met'}"
         )
+        if args.json:
+            import json
+
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps({
+                "command": "workbench bench app " + " ".join(argv if argv is not None else []),
+                "vertices": n, "mode": args.mode, "clicks": args.clicks,
+                "click_to_preview_received_ms": {"median": preview_ms, "all": [1e3 * x for x in lat_preview]},
+                "click_to_engine_surface_received_ms": {"median": engine_ms, "all": [1e3 * x for x in lat_client]},
+                "server_click_to_engine_push_ms": {"median": 1e3 * statistics.median(lat_server) if lat_server
+                                                   else float("nan")},
+                "live_updates_per_s": live, "engine_iterations_per_s": engine, "capacity_updates_per_s": cap,
+            }, indent=1) + "\n")
     finally:
         if client is not None:
             client.close()

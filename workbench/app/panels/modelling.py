@@ -1,23 +1,20 @@
-"""Modelling tab: a subject FE tongue model from the current surface, its quality, fibre editing, activation.
+"""Modelling tab: the browser view of :mod:`workbench.modelling` (build, see, edit and compare fibres).
 
-:func:`build_model` (headless) meshes a closed surface (mm) with mixed elements
-(:func:`workbench.meshing.mixed.mesh_surface`) and carries the built-in generic model's muscle fibres and
-attachments onto it, by one of two methods:
+The headless work (building the editable model, fibre edits as recorded commands, picking distances,
+fibre-set files, comparisons) lives in :mod:`workbench.modelling`; this module only draws it and turns
+GUI events into its calls. Long work (meshing, edits, static solves) runs in the panel's worker thread;
+GUI callbacks only submit and return.
 
-* ``"registered"``: the subject pipeline :func:`workbench.meshing.subject.build_subject_model` (FE
-  registration of the generic tongue with repair, queue-rule muscle transfer, fitted capture radii);
-* ``"bbox"`` (fast): the generic tongue is mapped onto the surface by the affine map between the two
-  bounding boxes (axis by axis, both RAS+), its fibres become point polylines of a
-  :class:`~workbench.muscles.fibres.MuscleSet` and its mandible and hyoid attachment nodes go to the
-  nearest nodes of the new mesh. Fibre edits are the recorded commands of a
-:class:`~workbench.muscles.editing.FibreEditor` (undo / redo, membership recomputed after each).
-:meth:`EditableModel.deform` builds the FE model (SI: nodes in metres, Mooney-Rivlin tongue, one Blemker
-continuum bundle per muscle bundle with the editor's per-element directions, attachment nodes fixed) and
-returns the static equilibrium under the given activations, in mm.
-
-:class:`ModellingPanel` is the browser view of it. Long work (meshing, edits, static solves) runs in the
-panel's worker thread; GUI callbacks only submit and return. Shift+click near a fibre picks it (plain
-clicks stay with the segmentation view).
+What the tab shows: the mesh (surface, wireframe or hidden), every bundle's fibres in its group's colour
+(one palette, with a legend), each bundle visible or not (isolate, show all), the selected fibre dark
+and thick with its control points, its bundle, length and element count. The slices of the image board
+are hidden while a model is shown (a choice of the View fold). Shift+click near a fibre picks it (plain
+clicks stay with the segmentation view); the transform gizmo drags the selected control point or the
+whole fibre, and membership follows during the drag (a preview); releasing the gizmo records one
+command. *Mirror to the other side* copies the selected ``_L`` fibre onto its ``_R`` partner (or back)
+about the mid-sagittal plane. *Compare* runs the activation with the unedited and the edited fibres and
+shows the unedited equilibrium as a wireframe over the edited one, its surface coloured by the per-node
+difference.
 """
 
 from __future__ import annotations
@@ -26,25 +23,22 @@ import logging
 import threading
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from workbench.app.panels.base import PanelActions
+from workbench.app.panels.base import PanelActions, set_quiet
 from workbench.errors import InputError, WorkbenchError
 from workbench.fem.mesh import Mesh
 from workbench.meshing.quality import QualityRow
-from workbench.muscles.editing import FibreEditor
-from workbench.muscles.fibres import MuscleSet
+from workbench.modelling import EditableModel, build_model, from_tongue_model, group_of, ray_fibre_distances
+from workbench.modelling.compare import Comparison
 from workbench.types import FloatArray, IntArray
 
 log = logging.getLogger(__name__)
 
-Progress = Callable[[float, str], None]
-
-#: RGB colour of each muscle group (both sides share it).
+#: RGB colour of each muscle group (both sides share it): the one palette of fibres, members and legend.
 GROUP_COLORS: dict[str, tuple[int, int, int]] = {
     "GGP": (230, 25, 75),
     "GGM": (245, 130, 48),
@@ -60,17 +54,36 @@ GROUP_COLORS: dict[str, tuple[int, int, int]] = {
 }
 OTHER_COLOR = (200, 200, 200)
 SELECTED_COLOR = (20, 20, 20)
+POINT_COLOR = (255, 255, 255)
 MESH_COLOR = (235, 170, 150)
+BEFORE_COLOR = (40, 40, 160)
 QUALITY_NAMES = {"tet4": "tetrahedra", "pyr5": "pyramids", "wedge6": "wedges", "hex8": "hexahedra"}
-
-
-def group_of(bundle: str) -> str:
-    """``"GGP_L"`` -> ``"GGP"``."""
-    return bundle.rsplit("_", 1)[0] if bundle.endswith(("_L", "_R")) else bundle
+SOURCES = ("current segmentation", "surface file", "built-in generic model")
+MESH_STYLES = ("surface", "wireframe", "hidden")
+SLICE_CHOICES = ("hidden while modelling", "shown")
+DRAG_MODES = ("control point", "whole fibre")
 
 
 def bundle_color(bundle: str) -> tuple[int, int, int]:
+    """The palette colour of a bundle's group."""
     return GROUP_COLORS.get(group_of(bundle), OTHER_COLOR)
+
+
+def legend_html(names: list[str], hidden: set[str]) -> str:
+    """A legend of the bundle groups present: a colour swatch, the group and its sides (hidden ones struck)."""
+    groups: dict[str, list[str]] = {}
+    for n in names:
+        groups.setdefault(group_of(n), []).append(n)
+    rows = []
+    for g, members in groups.items():
+        r, gr, b = bundle_color(g)
+        sides = " ".join(f"<s>{m}</s>" if m in hidden else m for m in members)
+        rows.append(
+            f'<div style="display:flex;align-items:center;gap:6px;font-size:0.8em">'
+            f'<span style="display:inline-block;width:14px;height:10px;background:rgb({r},{gr},{b})"></span>'
+            f"<b>{g}</b>&nbsp;{sides}</div>"
+        )
+    return "".join(rows) or "<i>no bundles</i>"
 
 
 def quality_markdown(rows: list[QualityRow]) -> str:
@@ -88,301 +101,24 @@ def quality_markdown(rows: list[QualityRow]) -> str:
     return "\n".join(lines)
 
 
-def boundary_triangles(mesh: Mesh) -> IntArray:
-    """(m, 3) int outer boundary triangles of ``mesh`` (quads split)."""
-    from workbench.meshing.registration import boundary_triangles as tris
-
-    return tris(mesh)
-
-
-def _point_ray(p: np.ndarray, o: np.ndarray, d: np.ndarray) -> FloatArray:
-    """Distance from points (k, 3) to the ray o + t d, t >= 0 (d unit)."""
-    q = p - o
-    t = np.maximum(q @ d, 0.0)
-    return np.asarray(np.linalg.norm(q - t[:, None] * d[None, :], axis=1))
-
-
-def _point_segments(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> FloatArray:
-    """Distance from the point o (3,) to segments a (k, 3) -> b (k, 3)."""
-    u = b - a
-    s = np.clip(np.einsum("ki,ki->k", o - a, u) / np.maximum(np.einsum("ki,ki->k", u, u), 1e-300), 0.0, 1.0)
-    return np.asarray(np.linalg.norm(a + s[:, None] * u - o, axis=1))
-
-
-def ray_segment_distances(
-    origin: np.ndarray, direction: np.ndarray, a: np.ndarray, b: np.ndarray
-) -> FloatArray:
-    """Exact shortest distance (k,) between the ray origin + t direction (t >= 0) and segments a -> b (k, 3).
-
-    The squared distance is convex in (segment parameter s, ray parameter t): the unconstrained minimum
-    is used where it is feasible, otherwise the least of the three boundary minima (s = 0, s = 1, t = 0).
-    """
-    o = np.asarray(origin, dtype=np.float64).reshape(3)
-    d = np.asarray(direction, dtype=np.float64).reshape(3)
-    n = np.linalg.norm(d)
-    if not np.isfinite(n) or n == 0:
-        raise InputError("the ray direction must be a non-zero vector", "ray")
-    d = d / n
-    a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
-    b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
-    u = b - a
-    w = a - o
-    aa = np.einsum("ki,ki->k", u, u)
-    bb = u @ d
-    dd = np.einsum("ki,ki->k", u, w)
-    ee = w @ d
-    den = aa - bb * bb
-    ok = den > 1e-12 * np.maximum(aa, 1e-300)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(ok, (bb * ee - dd) / den, -1.0)
-        t = np.where(ok, (aa * ee - bb * dd) / den, -1.0)
-    inner = ok & (s >= 0) & (s <= 1) & (t >= 0)
-    best = np.minimum(np.minimum(_point_ray(a, o, d), _point_ray(b, o, d)), _point_segments(o, a, b))
-    p = a + np.clip(s, 0, 1)[:, None] * u
-    q = o + np.maximum(t, 0)[:, None] * d[None, :]
-    return np.where(inner, np.linalg.norm(p - q, axis=1), best)
-
-
-def ray_fibre_distances(
-    origin: np.ndarray, direction: np.ndarray, muscles: MuscleSet
-) -> list[tuple[float, str, int]]:
-    """Distance (mesh unit) from a ray to every fibre polyline, nearest first: ``[(distance, bundle, index)]``.
-
-    origin, direction: (3,) (direction need not be unit length; only t >= 0 counts).
-    """
-    out: list[tuple[float, str, int]] = []
-    for b in muscles.bundles:
-        for i, f in enumerate(b.fibres):
-            out.append((float(ray_segment_distances(origin, direction, f[:-1], f[1:]).min()), b.name, i))
-    out.sort(key=lambda x: x[0])
-    return out
-
-
-@dataclass
-class EditableModel:
-    """A subject FE tongue model (mm) with editable fibres.
-
-    Attributes
-    ----------
-    mesh: the mixed-element mesh, mm.
-    quality: its quality table rows.
-    editor: the fibre editor (muscle set on ``mesh``, mm; undoable commands).
-    fixed_nodes: (k,) int nodes held in place (mandible and hyoid attachments).
-    element_size: hexahedral grid size, mm.
-    boundary: (t, 3) int outer boundary triangles (indices into ``mesh.nodes``).
-    """
-
-    mesh: Mesh
-    quality: list[QualityRow]
-    editor: FibreEditor
-    fixed_nodes: IntArray
-    element_size: float
-    boundary: IntArray
-    stats: dict[str, float] = field(default_factory=dict)
-    subject: Any = None  #: the ``workbench.meshing.subject.SubjectModel`` when built by registration
-    _fe: Any = field(default=None, repr=False)
-    _fe_muscles: Any = field(default=None, repr=False)
-
-    @property
-    def bundle_names(self) -> list[str]:
-        return self.editor.muscles.names
-
-    def controls(self) -> list[str]:
-        """Activation choices: muscle groups (both sides, e.g. ``GGP``), then the single bundles."""
-        names = self.bundle_names
-        groups = sorted({group_of(n) for n in names if group_of(n) != n})
-        return groups + names
-
-    def _bundles_of(self, control: str) -> list[str]:
-        names = self.bundle_names
-        if control in names:
-            return [control]
-        members = [n for n in names if group_of(n) == control]
-        if not members:
-            raise InputError(f"no muscle or group {control!r}; known: {', '.join(self.controls())}", "muscle")
-        return members
-
-    def fe_model(self) -> Any:
-        """The FE model (SI) for the current fibres (rebuilt after an edit; state at rest when rebuilt)."""
-        from workbench.fem import FEModel, MooneyRivlin
-
-        if self._fe is not None and self._fe_muscles is self.editor.muscles:
-            return self._fe
-        mem = self.editor.membership
-        fe = FEModel(
-            Mesh(self.mesh.nodes * 1e-3, self.mesh.cells), MooneyRivlin(c10=1037.0, c20=486.0), density=1040.0
-        )
-        used = np.zeros(self.mesh.n_nodes, dtype=bool)
-        for conn in self.mesh.cells.values():
-            used[conn.ravel()] = True
-        fe.fix_nodes(np.union1d(self.fixed_nodes, np.flatnonzero(~used)))  # loose nodes are held too
-        for name in self.bundle_names:
-            el = mem.elements[name]
-            if len(el):
-                fe.add_bundle(name, el, mem.directions[name])
-        self._fe, self._fe_muscles = fe, self.editor.muscles
-        return fe
-
-    def deform(self, activations: dict[str, float], load_steps: int = 2) -> FloatArray:
-        """Static equilibrium under ``{muscle or group: activation in [0, 1]}``: node positions (n, 3) mm.
-
-        Starts from the previous equilibrium; on a ConvergenceError the FE state is unchanged.
-        """
-        from workbench.fem import static_solve
-
-        acts: dict[str, float] = {}
-        for name, a in activations.items():
-            a = float(a)
-            if not np.isfinite(a) or a < 0 or a > 1:
-                raise InputError(f"activation of {name} must be in [0, 1], got {a}", "activation")
-            for b in self._bundles_of(name):
-                acts[b] = max(acts.get(b, 0.0), a)
-        fe = self.fe_model()
-        empty = {b for b in acts if len(self.editor.membership.elements[b]) == 0}
-        controls = {b: a for b, a in acts.items() if b not in empty}
-        for b in fe.control_names:
-            controls.setdefault(b, 0.0)
-        static_solve(fe, controls, load_steps=load_steps)
-        return np.asarray(fe.state.x, dtype=np.float64) * 1e3
-
-    def membership_counts(self) -> dict[str, int]:
-        return {k: int(len(v)) for k, v in self.editor.membership.elements.items()}
-
-
-def _generic_in_mm() -> tuple[Any, FloatArray, IntArray]:
-    from workbench.anatomy.generic import default_model
-
-    g = default_model()
-    nodes = g.mesh.nodes * 1e3
-    used = np.unique(np.concatenate([c.ravel() for c in g.mesh.cells.values()]))
-    return g, nodes, used
-
-
-def build_model(
-    vertices: np.ndarray,
-    faces: np.ndarray,
-    element_size: float,
-    *,
-    method: str = "bbox",
-    capture_radius: float | None = None,
-    subject_options: dict[str, Any] | None = None,
-    mesh_path: str | None = None,
-    progress: Progress | None = None,
-) -> EditableModel:
-    """Mesh a closed surface and carry the generic model's fibres and attachments onto it.
-
-    Parameters
-    ----------
-    vertices: (n, 3) float surface vertices, mm (RAS+); faces: (m, 3) int, closed.
-    element_size: hexahedral grid size, mm (> 0).
-    method: ``"registered"`` (FE registration of the generic model) or ``"bbox"`` (fast bounding-box map).
-    capture_radius: ``"bbox"`` fibre capture radius, mm (default 0.6 x max(element size, generic spacing)).
-    subject_options: further ``workbench.meshing.subject.SubjectOptions`` fields for ``"registered"``.
-    mesh_path: where the caller keeps the mesh (recorded in fibre-editing sessions for replay).
-    progress: optional ``progress(fraction, message)``.
-    """
-    from workbench.meshing.mixed import mesh_surface
-    from workbench.muscles.fibres import from_node_bundles
-    from workbench.muscles.transfer import transfer_attachments
-
-    report = progress or (lambda f, m: None)
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4:
-        raise InputError(f"surface vertices must be (n >= 4, 3), got {v.shape}", "surface")
-    if f.ndim != 2 or f.shape[1] != 3 or len(f) < 4 or f.min() < 0 or f.max() >= len(v):
-        raise InputError("surface faces must be (m >= 4, 3) indices into the vertices", "surface")
-    size = float(element_size)
-    if not np.isfinite(size) or size <= 0:
-        raise InputError(f"element size must be > 0 mm, got {element_size}", "element_size")
-    extent = float(np.ptp(v, axis=0).min())
-    if size > 0.5 * extent:
-        raise InputError(
-            f"element size {size:g} mm is too coarse for a surface {extent:.1f} mm thin", "element_size"
-        )
-    if method == "registered":
-        return _registered(v, f, size, subject_options or {}, mesh_path, report)
-    if method != "bbox":
-        raise InputError(f"unknown method {method!r}; use 'registered' or 'bbox'", "method")
-    res = mesh_surface(v, f, size, progress=lambda fr, msg: report(0.85 * fr, f"meshing: {msg}"))
-    report(0.87, "carrying the generic muscles over")
-    g, gnodes, used = _generic_in_mm()
-    glo, ghi = gnodes[used].min(axis=0), gnodes[used].max(axis=0)
-    slo, shi = v.min(axis=0), v.max(axis=0)
-    mapped = slo + (gnodes - glo) * (shi - slo) / (ghi - glo)
-    spacing = float(np.cbrt(np.prod(shi - slo) / max(g.mesh.n_elements, 1)))
-    radius = float(capture_radius) if capture_radius is not None else 0.6 * max(size, spacing)
-    muscles = from_node_bundles(g.bundles, mapped, radius)
-    editor = FibreEditor(res.mesh, muscles, mesh_path)
-    _ = editor.membership
-    report(0.95, "attachments")
-    att = [g.attachments[k] for k in ("mandible", "hyoid") if k in g.attachments]
-    fixed = (
-        transfer_attachments(mapped, np.unique(np.concatenate(att)), res.mesh) if att else np.zeros(0, int)
-    )
-    tris = boundary_triangles(res.mesh)
-    report(1.0, "done")
-    return EditableModel(
-        res.mesh, res.quality, editor, np.asarray(fixed, dtype=np.int64), size, tris, dict(res.stats)
-    )
-
-
-def _registered(
-    v: FloatArray, f: IntArray, size: float, options: dict[str, Any], mesh_path: str | None, report: Progress
-) -> EditableModel:
-    from workbench.meshing.subject import SubjectOptions, build_subject_model, load_generic
-    from workbench.muscles.fibres import FibreBundle
-
-    sm = build_subject_model(
-        v,
-        f,
-        load_generic(),
-        SubjectOptions(element_size=size, **options),
-        progress=lambda fr, msg: report(0.95 * fr, msg),
-    )
-    mesh = sm.mesh_mm
-    muscles = MuscleSet(
-        tuple(
-            FibreBundle(b.name, tuple(fb * 1e3 for fb in b.fibres), b.radius * 1e3, b.max_force)
-            for b in sm.muscles.bundles
-        )
-    )
-    editor = FibreEditor(mesh, muscles, mesh_path)
-    _ = editor.membership
-    att = [sm.model.attachments[k] for k in ("mandible", "hyoid") if k in sm.model.attachments]
-    fixed = np.unique(np.concatenate(att)) if att else np.zeros(0, dtype=np.int64)
-    stats = dict(sm.report.mesh_stats)
-    stats.update({f"registration_{k}": float(x) for k, x in sm.report.registration.items()})
-    report(1.0, "done")
-    return EditableModel(
-        mesh,
-        list(sm.report.quality),
-        editor,
-        fixed.astype(np.int64),
-        size,
-        boundary_triangles(mesh),
-        stats,
-        sm,
-    )
-
-
-def subject_pipeline_available() -> bool:
-    """True when ``workbench.meshing.subject`` (FE registration + muscle transfer) can be imported."""
-    try:
-        import workbench.meshing.subject  # noqa: F401
-    except Exception:
-        return False
-    return True
-
-
-METHODS = {"registered generic model": "registered", "bounding-box map (fast)": "bbox"}
+def difference_colors(values: np.ndarray, top: float | None = None) -> np.ndarray:
+    """(k, 3) uint8 colours of values (k,) mm: white at 0 to red at ``top`` (default the maximum)."""
+    v = np.asarray(values, dtype=np.float64)
+    t = float(top if top is not None else (v.max() if len(v) else 0.0))
+    s = np.clip(v / t, 0.0, 1.0) if t > 0 else np.zeros_like(v)
+    out = np.empty((len(v), 3))
+    out[:, 0] = 255.0
+    out[:, 1] = 255.0 * (1.0 - s)
+    out[:, 2] = 255.0 * (1.0 - s)
+    return out.astype(np.uint8)
 
 
 class ModellingPanel(PanelActions):
     """The "Model" tab of the browser workbench (see the module docstring).
 
-    After :meth:`install`, ``model`` holds the :class:`EditableModel` (None before a build) and
-    ``selected`` the picked fibre ``(bundle, index)``. Methods returning a Future run in the worker thread.
+    After :meth:`install`, ``model`` holds the :class:`~workbench.modelling.EditableModel` (None before a
+    build), ``selected`` the picked fibre ``(bundle, index)`` and ``point`` its selected control point.
+    Methods returning a Future run in the worker thread.
     """
 
     ACTION = "modelling action"
@@ -393,14 +129,20 @@ class ModellingPanel(PanelActions):
         self.app: Any = None
         self.model: EditableModel | None = None
         self.selected: tuple[str, int] | None = None
+        self.point = 0
+        self.hidden: set[str] = set()
         self.nodes_mm: FloatArray | None = None  #: currently shown node positions (deformed or rest), mm
+        self.comparison: Comparison | None = None
         self._surface: tuple[FloatArray, IntArray, str] | None = None
-        #: extra ``SubjectOptions`` fields for the "registered" method (e.g. fewer lattice levels)
+        #: extra ``SubjectOptions`` fields for the subject pipeline (e.g. fewer lattice levels)
         self.subject_options: dict[str, Any] = {}
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="modelling")
         self._lock = threading.RLock()
         self._solve_gen = 0
         self._nodes: dict[str, Any] = {}
+        self.gizmo: Any = None
+        self._drag: dict[str, Any] = {}
+        self.drags: list[tuple[str, str, int, int, FloatArray]] = []  #: recorded drags (kind, bundle, i, point, pos)
         self.last_error: str | None = None
         #: Shift+clicks received: (ray origin (3,), ray direction (3,), picked fibre or None).
         self.clicks: list[tuple[FloatArray, FloatArray, tuple[str, int] | None]] = []
@@ -414,46 +156,80 @@ class ModellingPanel(PanelActions):
         gui = app.server.gui
         with tabs.add_tab(self.TAB, icon=viser.Icon.CUBE):
             with gui.add_folder("Build"):
-                self.source = gui.add_dropdown(
-                    "Surface", ("current segmentation", "surface file"), initial_value="current segmentation"
-                )
-                self.surface_path = gui.add_text("Surface file", initial_value="")
-                self.element_size = gui.add_number("Element size (mm)", 5.0, min=0.5, max=50.0, step=0.5)
-                methods = tuple(METHODS) if subject_pipeline_available() else tuple(METHODS)[1:]
-                self.method = gui.add_dropdown("Muscles from", methods, initial_value=methods[0])
+                self.source = gui.add_dropdown("Surface", SOURCES, initial_value=SOURCES[0],
+                                               hint="what to build the FE model of")
+                self.surface_path = gui.add_text("Surface file", initial_value="", hint="STL, PLY or OBJ, mm")
+                self.element_size = gui.add_number("Element size (mm)", 5.0, min=0.5, max=50.0, step=0.5,
+                                                   hint="edge of the hexahedral grid")
                 self.build_button = gui.add_button("Build FE model")
                 self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
                 self.status = gui.add_markdown("No FE model yet.")
                 self.build_button.on_click(lambda ev: self._guard(self.build_from_gui, ev.client))
             with gui.add_folder("Mesh quality", expand_by_default=False):
                 self.quality = gui.add_markdown("-")
+            with gui.add_folder("View"):
+                self.mesh_style = gui.add_dropdown("Mesh", MESH_STYLES, initial_value=MESH_STYLES[0])
+                self.mesh_style.on_update(lambda ev: self._style())
+                self.slices = gui.add_dropdown("Image slices", SLICE_CHOICES, initial_value=SLICE_CHOICES[0])
+                self.slices.on_update(lambda ev: self._style())
+                self.legend = gui.add_html(legend_html([], set()))
+                self.visibility_bundle = gui.add_dropdown("Bundle", ("(none)",), initial_value="(none)")
+                self.bundle_visible = gui.add_checkbox("Visible", True)
+                self.visibility_bundle.on_update(lambda ev: self._sync_visibility_box())
+                self.bundle_visible.on_update(lambda ev: self._guard(self._visibility_from_gui, ev.client))
+                self.isolate_button = gui.add_button("Isolate bundle")
+                self.show_all_button = gui.add_button("Show all bundles")
+                self.isolate_button.on_click(
+                    lambda ev: self._guard(lambda: self.isolate(self.visibility_bundle.value), ev.client))
+                self.show_all_button.on_click(lambda ev: self._guard(self.show_all, ev.client))
             with gui.add_folder("Fibres"):
-                self.show_mesh = gui.add_checkbox("Show mesh", True)
-                self.show_mesh.on_update(lambda ev: self._style())
-                self.fibre_bundle = gui.add_dropdown("Bundle", ("(none)",), initial_value="(none)")
+                self.fibre_bundle = gui.add_dropdown("Bundle ", ("(none)",), initial_value="(none)")
                 self.fibre_index = gui.add_number("Fibre", 0, min=0, step=1)
+                self.point_index = gui.add_number("Control point", 0, min=0, step=1)
                 self.fibre_bundle.on_update(lambda ev: self._select_from_gui())
                 self.fibre_index.on_update(lambda ev: self._select_from_gui())
+                self.point_index.on_update(lambda ev: self._point_from_gui())
+                self.drag_mode = gui.add_dropdown("Drag", DRAG_MODES, initial_value=DRAG_MODES[0],
+                                                  hint="what the gizmo moves")
+                self.drag_mode.on_update(lambda ev: self._place_gizmo())
                 self.selection = gui.add_markdown("Shift+click near a fibre to pick it.")
-                self.offset = gui.add_vector3("Offset (mm)", (0.0, 0.0, 2.0), step=0.5)
-                self.move_button = gui.add_button("Move fibre by offset")
-                self.add_button = gui.add_button("Add copy at offset")
-                self.delete_button = gui.add_button("Delete fibre")
+                self.mirror_button = gui.add_button("Mirror to the other side")
                 self.undo_button = gui.add_button("Undo edit")
                 self.redo_button = gui.add_button("Redo edit")
-                self.move_button.on_click(lambda ev: self._guard(self.move_selected, ev.client))
-                self.add_button.on_click(lambda ev: self._guard(self.add_copy_of_selected, ev.client))
-                self.delete_button.on_click(lambda ev: self._guard(self.delete_selected, ev.client))
+                self.mirror_button.on_click(lambda ev: self._guard(self.mirror_selected, ev.client))
                 self.undo_button.on_click(lambda ev: self._guard(self.undo, ev.client))
                 self.redo_button.on_click(lambda ev: self._guard(self.redo, ev.client))
+                self.message = gui.add_markdown("")
+                with gui.add_folder("Edit by numbers", expand_by_default=False):
+                    self.offset = gui.add_vector3("Offset (mm)", (0.0, 0.0, 2.0), step=0.5)
+                    self.move_button = gui.add_button("Move fibre by offset")
+                    self.bundle_button = gui.add_button("Move bundle by offset")
+                    self.add_button = gui.add_button("Add copy at offset")
+                    self.delete_button = gui.add_button("Delete fibre")
+                    self.insert_point_button = gui.add_button("Insert point after")
+                    self.delete_point_button = gui.add_button("Delete point")
+                    self.move_button.on_click(lambda ev: self._guard(self.move_selected, ev.client))
+                    self.bundle_button.on_click(lambda ev: self._guard(self.move_selected_bundle, ev.client))
+                    self.add_button.on_click(lambda ev: self._guard(self.add_copy_of_selected, ev.client))
+                    self.delete_button.on_click(lambda ev: self._guard(self.delete_selected, ev.client))
+                    self.insert_point_button.on_click(lambda ev: self._guard(self.insert_point, ev.client))
+                    self.delete_point_button.on_click(lambda ev: self._guard(self.delete_point, ev.client))
                 self.membership_text = gui.add_markdown("")
+                self.fibre_file = gui.add_text("Fibre-set file", initial_value="",
+                                               hint=".json (workbench) or ArtiSynth Fibers.mac")
+                self.load_button = gui.add_button("Load fibre set")
                 self.save_button = gui.add_button("Save fibres and session")
+                self.load_button.on_click(
+                    lambda ev: self._guard(lambda: self.load_fibres(self.fibre_file.value), ev.client))
                 self.save_button.on_click(lambda ev: self._guard(self.save, ev.client))
             with gui.add_folder("Activation"):
                 self.muscle = gui.add_dropdown("Muscle", ("(none)",), initial_value="(none)")
                 self.activation = gui.add_slider("Activation", 0.0, 1.0, 0.05, 0.0)
+                self.compare_box = gui.add_checkbox("Compare with unedited fibres", False,
+                                                    hint="solve twice: before and after the edits")
                 self.activation.on_update(lambda ev: self._guard(self.solve_from_gui, ev.client))
                 self.muscle.on_update(lambda ev: self._guard(self.solve_from_gui, ev.client))
+                self.compare_box.on_update(lambda ev: self._guard(self.solve_from_gui, ev.client))
                 self.deform_text = gui.add_markdown("")
         app.server.scene.on_click(modifier="shift")(self._on_shift_click)
         return self
@@ -478,6 +254,11 @@ class ModellingPanel(PanelActions):
         d = Path(getattr(self.app, "work_dir", None) or ".") / "model"
         d.mkdir(parents=True, exist_ok=True)
         return d
+
+    def _need_model(self, what: str = "fibre") -> EditableModel:
+        if self.model is None:
+            raise InputError("build the FE model first", what)
+        return self.model
 
     # --- building ------------------------------------------------------------------------------------
     def set_surface(self, vertices: np.ndarray, faces: np.ndarray, name: str = "surface") -> None:
@@ -510,24 +291,39 @@ class ModellingPanel(PanelActions):
         )
 
     def build_from_gui(self) -> Future:
+        if self.source.value == "built-in generic model":
+            return self.build_generic()
         v, f, name = self.current_surface()
-        return self.build(v, f, float(self.element_size.value), name, METHODS[self.method.value])
+        return self.build(v, f, float(self.element_size.value), name)
 
-    def build(
-        self,
-        vertices: np.ndarray,
-        faces: np.ndarray,
-        element_size: float,
-        name: str = "surface",
-        method: str = "bbox",
-    ) -> Future:
+    def build_generic(self) -> Future:
+        """Show the built-in generic tongue itself as the editable model (no meshing)."""
+
+        def make(progress: Callable[[float, str], None], mesh_path: str) -> EditableModel:
+            from workbench.meshing.subject import load_generic
+
+            progress(0.3, "generic model")
+            return from_tongue_model(load_generic("builtin"), mesh_path=mesh_path)
+
+        return self._build_with(make, "the generic model", None)
+
+    def build(self, vertices: np.ndarray, faces: np.ndarray, element_size: float, name: str = "surface") -> Future:
         """Mesh the surface in the worker thread (progress bar), then show the model; Future -> EditableModel."""
         v = np.asarray(vertices, dtype=np.float64).copy()
         f = np.asarray(faces, dtype=np.int64).copy()
+
+        def make(progress: Callable[[float, str], None], mesh_path: str) -> EditableModel:
+            return build_model(v, f, element_size, subject_options=self.subject_options, mesh_path=mesh_path,
+                               progress=progress)
+
+        return self._build_with(make, name, element_size)
+
+    def _build_with(self, make: Callable[[Callable[[float, str], None], str], EditableModel], name: str,
+                    element_size: float | None) -> Future:
         self.progress.value = 0.0
         self.progress.visible = True
         self.build_button.disabled = True
-        self.status.content = f"Meshing {name} at {element_size:g} mm ..."
+        self.status.content = f"Building {name} ..."
 
         def progress(frac: float, msg: str) -> None:
             self.progress.value = float(np.clip(100.0 * frac, 0.0, 100.0))
@@ -538,30 +334,16 @@ class ModellingPanel(PanelActions):
                 from workbench.meshing.export import save_mesh_npz
 
                 mesh_path = self.model_dir() / "mesh.npz"
-                model = build_model(
-                    v,
-                    f,
-                    element_size,
-                    method=method,
-                    subject_options=self.subject_options,
-                    mesh_path=str(mesh_path),
-                    progress=progress,
-                )
+                model = make(progress, str(mesh_path))
                 save_mesh_npz(model.mesh, mesh_path)
-                with self._lock:
-                    self.model = model
-                    self.selected = None
-                    self.nodes_mm = model.mesh.nodes.copy()
-                    self._solve_gen += 1
-                self._show_model()
+                self._install_model(model)
                 n = model.mesh
                 reg = model.stats.get("registration_surface_distance_mean")
-                extra = (
-                    "" if reg is None else f"; registered generic surface {reg:.2f} mm mean from the target"
-                )
+                extra = "" if reg is None else f"; registered generic surface {reg:.2f} mm mean from the target"
+                size = "" if element_size is None else f" at {element_size:g} mm"
                 self.status.content = (
-                    f"**{name}**: {n.n_elements} elements, {n.n_nodes} nodes at "
-                    f"{element_size:g} mm; {len(model.fixed_nodes)} attached nodes{extra}"
+                    f"**{name}**: {n.n_elements} elements, {n.n_nodes} nodes{size}; "
+                    f"{len(model.fixed_nodes)} attached nodes{extra}"
                 )
                 return model
             except Exception:
@@ -573,6 +355,17 @@ class ModellingPanel(PanelActions):
 
         return self._run(work)
 
+    def _install_model(self, model: EditableModel) -> None:
+        with self._lock:
+            self.model = model
+            self.selected = None
+            self.point = 0
+            self.hidden = set()
+            self.comparison = None
+            self.nodes_mm = model.mesh.nodes.copy()
+            self._solve_gen += 1
+        self._show_model()
+
     # --- display -----------------------------------------------------------------------------------
     def _show_model(self) -> None:
         model = self.model
@@ -582,17 +375,17 @@ class ModellingPanel(PanelActions):
         self.quality.content = quality_markdown(model.quality)
         names = tuple(model.bundle_names)
         self.fibre_bundle.options = names
+        self.visibility_bundle.options = names
         self.muscle.options = ("(none)",) + tuple(model.controls())
         self._quiet(self.muscle, "(none)")
         self._quiet(self.activation, 0.0)
-        nodes = model.mesh.nodes
         with self.app.server.atomic():
-            for h in self._nodes.values():
-                h.remove()
-            self._nodes.clear()
+            for key in list(self._nodes):
+                self._nodes.pop(key).remove()
+            self._remove_gizmo()
             self._nodes["mesh"] = scene.add_mesh_simple(
                 "/model/mesh",
-                nodes.astype(np.float32),
+                model.mesh.nodes.astype(np.float32),
                 model.boundary,
                 color=MESH_COLOR,
                 opacity=0.35,
@@ -600,98 +393,165 @@ class ModellingPanel(PanelActions):
                 flat_shading=True,
                 cast_shadow=False,
                 receive_shadow=False,
-                visible=bool(self.show_mesh.value),
             )
         self._quiet(self.fibre_bundle, names[0])
+        self._quiet(self.visibility_bundle, names[0])
         self._quiet(self.fibre_index, 0)
+        self._style()
         self._refresh_fibres()
         self.deform_text.content = "At rest."
 
     def _quiet(self, handle: Any, value: Any) -> None:
         """Set a GUI value without running its callbacks."""
-        impl = handle._impl
-        cbs = impl.update_cb
-        impl.update_cb = []
-        try:
-            handle.value = value
-        finally:
-            impl.update_cb = cbs
+        set_quiet(handle, value)
 
     def _style(self) -> None:
-        if "mesh" in self._nodes:
-            self._nodes["mesh"].visible = bool(self.show_mesh.value)
+        """Mesh as surface / wireframe / hidden; the image board hidden while a model is shown (if chosen)."""
+        mesh = self._nodes.get("mesh")
+        if mesh is not None:
+            style = self.mesh_style.value
+            mesh.visible = style != "hidden"
+            mesh.wireframe = style == "wireframe"
+            mesh.opacity = 0.6 if style == "wireframe" else 0.35
+        self.set_board_visible(self.model is None or self.slices.value == "shown")
 
-    def _fibre_displacement(self) -> FloatArray | None:
-        """Per fibre point, the displacement of its nearest node (None at rest)."""
+    def _board_handles(self) -> list[Any]:
+        """The scene nodes of the image board (its 2D panes and the 3D pane), where the app has them."""
+        panes = getattr(self.app, "panes", None)
+        out: list[Any] = []
+        for node in (getattr(panes, "panes", None) or {}).values():
+            out.extend(h for h in (getattr(node, k, None) for k in ("image", "contour", "marks")) if h is not None)
+        view3d = getattr(panes, "view3d", None)
+        frame = getattr(view3d, "frame", None)
+        if frame is not None:
+            out.append(frame)
+        cursor = getattr(panes, "cursor_lines", None)
+        if cursor is not None:
+            out.append(cursor)
+        return out
+
+    def set_board_visible(self, visible: bool) -> None:
+        """Show or hide the image board's slices (a view setting; nothing of the segmentation changes)."""
+        for h in self._board_handles():
+            try:
+                h.visible = bool(visible)
+            except Exception:  # a node the board replaced meanwhile
+                log.debug("board node gone", exc_info=True)
+
+    def _displacement_at(self, points: np.ndarray) -> np.ndarray | None:
+        """Displacement (k, 3) mm of the nearest node of each point, None at rest."""
         model = self.model
         if model is None or self.nodes_mm is None:
             return None
         disp = self.nodes_mm - model.mesh.nodes
         if not np.any(disp):
             return None
-        return disp
+        from scipy.spatial import cKDTree
 
-    def _refresh_fibres(self) -> None:
-        """Fibre lines (coloured by bundle, selected one dark) and member element centroids."""
+        return np.asarray(disp[cKDTree(model.mesh.nodes).query(points)[1]])
+
+    def visible_bundles(self) -> list[str]:
+        model = self.model
+        return [] if model is None else [n for n in model.bundle_names if n not in self.hidden]
+
+    def _refresh_fibres(self, preview: dict[str, Any] | None = None) -> None:
+        """Fibre lines of the visible bundles (palette), the selected fibre and its points, member centroids.
+
+        preview: ``{"fibre": (m, 3) points, "elements": {bundle: elements}}`` drawn instead of the
+        editor's state while a gizmo drag is under way.
+        """
         model = self.model
         if model is None:
             return
-        from scipy.spatial import cKDTree
-
         muscles = model.editor.muscles
-        mem = model.editor.membership
-        disp = self._fibre_displacement()
-        tree = cKDTree(model.mesh.nodes) if disp is not None else None
+        elements = dict(model.editor.membership.elements)
+        if preview is not None:
+            elements.update(preview.get("elements", {}))
+        shown = set(self.visible_bundles())
         segs, cols = [], []
+        sel_pts: np.ndarray | None = None
         for b in muscles.bundles:
             for i, f in enumerate(b.fibres):
-                p = f if tree is None or disp is None else f + disp[tree.query(f)[1]]
-                segs.append(np.stack([p[:-1], p[1:]], axis=1))
-                col = SELECTED_COLOR if self.selected == (b.name, i) else bundle_color(b.name)
-                cols.append(np.tile(np.asarray(col, np.uint8), (len(p) - 1, 2, 1)))
+                if self.selected == (b.name, i):
+                    sel_pts = preview["fibre"] if preview is not None and "fibre" in preview else f
+                    continue
+                if b.name not in shown:
+                    continue
+                segs.append(np.stack([f[:-1], f[1:]], axis=1))
+                cols.append(np.tile(np.asarray(bundle_color(b.name), np.uint8), (len(f) - 1, 2, 1)))
+        if segs:
+            allp = np.concatenate(segs)
+            disp = self._displacement_at(allp.reshape(-1, 3))
+            if disp is not None:
+                allp = allp + disp.reshape(allp.shape)
         nodes = self.nodes_mm if self.nodes_mm is not None else model.mesh.nodes
         cent = _centroids(nodes, model.mesh)
         pts, pcols = [], []
-        for name, el in mem.elements.items():
-            if len(el):
+        for name, el in elements.items():
+            if len(el) and name in shown:
                 pts.append(cent[el])
                 pcols.append(np.tile(np.asarray(bundle_color(name), np.uint8), (len(el), 1)))
         scene = self.app.server.scene
         with self.app.server.atomic():
-            for key in ("fibres", "members"):
+            for key in ("fibres", "members", "selected", "points"):
                 if key in self._nodes:
                     self._nodes.pop(key).remove()
             if segs:
                 self._nodes["fibres"] = scene.add_line_segments(
-                    "/model/fibres",
-                    np.concatenate(segs).astype(np.float32),
-                    np.concatenate(cols),
-                    thickness=3.0,
-                    thickness_units="screen",
-                )
+                    "/model/fibres", allp.astype(np.float32), np.concatenate(cols), thickness=3.0,
+                    thickness_units="screen")
             if pts:
                 self._nodes["members"] = scene.add_point_cloud(
-                    "/model/members",
-                    np.concatenate(pts).astype(np.float32),
-                    np.concatenate(pcols),
-                    point_size=0.15 * model.element_size,
-                    point_shape="circle",
-                    precision="float32",
-                )
-        self._refresh_selection_text()
+                    "/model/members", np.concatenate(pts).astype(np.float32), np.concatenate(pcols),
+                    point_size=0.15 * model.element_size, point_shape="circle", precision="float32")
+            if sel_pts is not None:
+                seg = np.stack([sel_pts[:-1], sel_pts[1:]], axis=1).astype(np.float32)
+                self._nodes["selected"] = scene.add_line_segments(
+                    "/model/selected", seg, np.tile(np.asarray(SELECTED_COLOR, np.uint8), (len(seg), 2, 1)),
+                    thickness=7.0, thickness_units="screen")
+                pc = np.tile(np.asarray(POINT_COLOR, np.uint8), (len(sel_pts), 1))
+                pc[min(self.point, len(sel_pts) - 1)] = SELECTED_COLOR
+                self._nodes["points"] = scene.add_point_cloud(
+                    "/model/points", np.asarray(sel_pts, np.float32), pc, point_size=0.12 * model.element_size,
+                    point_shape="circle", precision="float32")
+        self.legend.content = legend_html(list(model.bundle_names), self.hidden)
+        self._refresh_selection_text(preview)
+        self._show_crossings(shown, preview)
 
-    def _refresh_selection_text(self) -> None:
+    def _show_crossings(self, shown: set[str], preview: dict[str, Any] | None = None) -> None:
+        """The visible bundles' fibres (the dragged one as previewed) crossing the 2D panes' slices."""
+        panes = getattr(self.app, "panes", None)
+        if panes is None or not hasattr(panes, "set_fibres") or self.model is None:
+            return
+        segs, cols = [], []
+        for b in self.model.editor.muscles.bundles:
+            if b.name not in shown:
+                continue
+            for i, f in enumerate(b.fibres):
+                if preview is not None and "fibre" in preview and self.selected == (b.name, i):
+                    f = preview["fibre"]
+                if len(f) < 2:
+                    continue
+                segs.append(np.stack([f[:-1], f[1:]], axis=1))
+                cols.append(np.tile(np.asarray(bundle_color(b.name), np.uint8), (len(f) - 1, 1)))
+        panes.set_fibres(np.concatenate(segs) if segs else None, np.concatenate(cols) if cols else None)
+
+    def _refresh_selection_text(self, preview: dict[str, Any] | None = None) -> None:
         model = self.model
         if model is None:
             return
         counts = model.membership_counts()
+        if preview is not None:
+            counts.update({k: int(len(v)) for k, v in preview.get("elements", {}).items()})
         if self.selected is None:
             self.selection.content = "Shift+click near a fibre to pick it."
         else:
             b, i = self.selected
+            n = len(model.editor.muscles.bundle(b).fibres)
             self.selection.content = (
-                f"**Selected** {b} fibre {i} of {len(model.editor.muscles.bundle(b).fibres)}"
-                f" · {counts[b]} elements"
+                f"**{b}** fibre {i} of {n} · length {model.fibre_length(b, i):.1f} mm · "
+                f"{len(model.fibre_elements(b, i))} of the bundle's {counts[b]} elements nearest it · "
+                f"point {self.point}"
             )
         rows = ["| bundle | fibres | elements |", "|---|---:|---:|"]
         for bun in model.editor.muscles.bundles:
@@ -699,39 +559,91 @@ class ModellingPanel(PanelActions):
         undo = "undo available" if model.editor.can_undo else "nothing to undo"
         self.membership_text.content = f"{undo}\n\n" + "\n".join(rows)
 
+    # --- bundle visibility -------------------------------------------------------------------------
+    def _check_bundle(self, bundle: str) -> None:
+        model = self._need_model("bundle")
+        if bundle not in model.bundle_names:
+            raise InputError(f"no bundle {bundle!r}", "bundle")
+
+    def set_visible(self, bundle: str, visible: bool) -> None:
+        """Show or hide one bundle's fibres and member elements."""
+        self._check_bundle(bundle)
+        if visible:
+            self.hidden.discard(bundle)
+        else:
+            self.hidden.add(bundle)
+        self._sync_visibility_box()
+        self._refresh_fibres()
+
+    def isolate(self, bundle: str) -> None:
+        """Show only ``bundle``."""
+        self._check_bundle(bundle)
+        assert self.model is not None
+        self.hidden = set(self.model.bundle_names) - {bundle}
+        self._sync_visibility_box()
+        self._refresh_fibres()
+
+    def show_all(self) -> None:
+        self._need_model("bundle")
+        self.hidden = set()
+        self._sync_visibility_box()
+        self._refresh_fibres()
+
+    def _visibility_from_gui(self) -> None:
+        if self.model is not None and self.visibility_bundle.value in self.model.bundle_names:
+            self.set_visible(self.visibility_bundle.value, bool(self.bundle_visible.value))
+
+    def _sync_visibility_box(self) -> None:
+        self._quiet(self.bundle_visible, self.visibility_bundle.value not in self.hidden)
+
     # --- picking -----------------------------------------------------------------------------------
     def pick(self, ray_origin: np.ndarray, ray_direction: np.ndarray) -> tuple[str, int] | None:
-        """Select the fibre nearest to a ray if within max(3 mm, element size); returns it or None."""
-        model = self.model
-        if model is None:
-            raise InputError("build the FE model first", "pick")
-        cands = ray_fibre_distances(ray_origin, ray_direction, model.editor.muscles)
+        """Select the visible fibre nearest to a ray if within max(3 mm, element size); returns it or None."""
+        model = self._need_model("pick")
+        shown = set(self.visible_bundles())
+        cands = [c for c in ray_fibre_distances(ray_origin, ray_direction, model.editor.muscles) if c[1] in shown]
         if not cands or cands[0][0] > max(3.0, model.element_size):
             return None
         _, b, i = cands[0]
-        self.select(b, i)
+        from workbench.modelling.picking import ray_point_distances
+
+        f = model.editor.muscles.bundle(b).fibres[i]
+        self.point = int(np.argmin(ray_point_distances(ray_origin, ray_direction, f)))
+        self.select(b, i, self.point)
         return b, i
 
-    def select(self, bundle: str, index: int) -> None:
-        """Make fibre ``index`` of ``bundle`` the selected one (InputError if there is none)."""
-        model = self.model
-        if model is None:
-            raise InputError("build the FE model first", "fibre")
+    def select(self, bundle: str, index: int, point: int = 0) -> None:
+        """Make fibre ``index`` of ``bundle`` (and its control point ``point``) the selected one."""
+        model = self._need_model()
         n = len(model.editor.muscles.bundle(bundle).fibres)
         if not 0 <= int(index) < n:
             raise InputError(f"bundle {bundle} has {n} fibres; no fibre {index}", "fibre")
+        m = len(model.editor.muscles.bundle(bundle).fibres[int(index)])
+        if not 0 <= int(point) < m:
+            raise InputError(f"fibre {index} of {bundle} has {m} control points; no point {point}", "point")
         self.selected = (bundle, int(index))
+        self.point = int(point)
         self._quiet(self.fibre_bundle, bundle)
         self._quiet(self.fibre_index, int(index))
+        self._quiet(self.point_index, int(point))
         self._refresh_fibres()
+        self._place_gizmo()
 
     def _select_from_gui(self) -> None:
         if self.model is None or self.fibre_bundle.value not in self.model.bundle_names:
             return
         try:
-            self.select(self.fibre_bundle.value, int(self.fibre_index.value))
+            self.select(self.fibre_bundle.value, int(self.fibre_index.value), 0)
         except WorkbenchError as exc:
             self._notify(None, "No such fibre", str(exc), error=True)
+
+    def _point_from_gui(self) -> None:
+        if self.selected is None:
+            return
+        try:
+            self.select(*self.selected, int(self.point_index.value))
+        except WorkbenchError as exc:
+            self._notify(None, "No such point", str(exc), error=True)
 
     def _on_shift_click(self, event: Any) -> None:
         if self.model is None:
@@ -748,22 +660,156 @@ class ModellingPanel(PanelActions):
         if hit is None:
             self._notify(event.client, "No fibre there", "Shift+click closer to a fibre.")
 
+    # --- the gizmo ---------------------------------------------------------------------------------
+    def gizmo_anchor(self) -> FloatArray | None:
+        """Where the gizmo sits: the selected control point, or the selected fibre's centre (mm)."""
+        if self.model is None or self.selected is None:
+            return None
+        f = self.model.editor.muscles.bundle(self.selected[0]).fibres[self.selected[1]]
+        if self.drag_mode.value == "whole fibre":
+            return np.asarray(f.mean(axis=0))
+        return np.asarray(f[min(self.point, len(f) - 1)])
+
+    def _remove_gizmo(self) -> None:
+        if self.gizmo is not None:
+            self.gizmo.remove()
+            self.gizmo = None
+        self._drag = {}
+
+    def _place_gizmo(self) -> None:
+        """Transform controls at the anchor of the selection (translation only)."""
+        anchor = self.gizmo_anchor()
+        if anchor is None or self.model is None:
+            self._remove_gizmo()
+            return
+        if self.gizmo is None:
+            self.gizmo = self.app.server.scene.add_transform_controls(
+                "/model/gizmo", scale=max(8.0, 2.5 * self.model.element_size), disable_rotations=True,
+                depth_test=False, position=tuple(float(x) for x in anchor))
+            self.gizmo.on_update(self._on_gizmo)
+        else:
+            self.gizmo.position = tuple(float(x) for x in anchor)
+        self._drag = {}
+
+    def _on_gizmo(self, event: Any) -> None:
+        """viser's transform-controls event: phase ``start``, ``update`` (while dragging) or ``end``."""
+        phase = getattr(event, "phase", "update")
+        if phase == "start":
+            self._drag_start()
+        elif phase == "end":
+            self._guard(self._drag_end, getattr(event, "client", None))
+        else:
+            self._drag_move()
+
+    def _drag_start(self) -> None:
+        anchor = self.gizmo_anchor()
+        if anchor is not None and self.selected is not None:
+            self._drag = {"anchor": anchor, "selected": self.selected, "point": self.point,
+                          "mode": self.drag_mode.value, "busy": False, "pending": None}
+
+    def _dragged_fibre(self, position: np.ndarray) -> FloatArray | None:
+        model, d = self.model, self._drag
+        if model is None or not d:
+            return None
+        b, i = d["selected"]
+        f = model.editor.muscles.bundle(b).fibres[i].copy()
+        if d["mode"] == "whole fibre":
+            return np.asarray(f + (position - d["anchor"]))
+        f[d["point"]] = position
+        return np.asarray(f)
+
+    def _drag_move(self) -> None:
+        """While dragging: the fibre follows the gizmo and membership is previewed (newest position wins)."""
+        if self.gizmo is None:
+            return
+        if not self._drag:
+            self._drag_start()
+        if not self._drag:
+            return
+        self._drag["pending"] = np.asarray(self.gizmo.position, dtype=np.float64)
+        if not self._drag["busy"]:
+            self._drag["busy"] = True
+            self._run(self._preview_latest)
+
+    def _preview_latest(self) -> None:
+        d = self._drag
+        model = self.model
+        try:
+            while d and d.get("pending") is not None and model is not None:
+                pos = d["pending"]
+                d["pending"] = None
+                fibre = self._dragged_fibre(pos)
+                if fibre is None:
+                    return
+                self._refresh_fibres({"fibre": fibre, "elements": self.preview_membership(fibre)})
+        except WorkbenchError:
+            log.debug("drag preview refused", exc_info=True)
+        finally:
+            if d:
+                d["busy"] = False
+
+    def preview_membership(self, fibre: np.ndarray) -> dict[str, IntArray]:
+        """Membership of every bundle if the selected fibre had the points ``fibre`` (m, 3) (not recorded)."""
+        from workbench.muscles.fibres import with_fibres
+
+        model = self._need_model()
+        assert self.selected is not None
+        b, i = self.selected
+        bundle = model.editor.muscles.bundle(b)
+        fibres = list(bundle.fibres)
+        fibres[i] = np.asarray(fibre, dtype=np.float64)
+        muscles = model.editor.muscles.with_bundle(with_fibres(bundle, fibres))
+        field = model.editor.membership.field
+        if field is None:
+            from workbench.muscles.fibres import membership
+
+            return membership(model.mesh, muscles).elements
+        return field.updated(muscles, [b]).result().elements
+
+    def _drag_end(self) -> Future | None:
+        """The gizmo was released: record one command for the whole drag."""
+        d, gizmo = self._drag, self.gizmo
+        self._drag = {}
+        if not d or gizmo is None:
+            return None
+        pos = np.asarray(gizmo.position, dtype=np.float64)
+        if np.allclose(pos, d["anchor"]):
+            return None
+        b, i = d["selected"]
+        if d["mode"] == "whole fibre":
+            fut = self.edit("move_fibre", bundle=b, index=i, offset=(pos - d["anchor"]).tolist())
+        else:
+            fut = self.edit("move_point", bundle=b, index=i, point=int(d["point"]), position=pos.tolist())
+        self.drags.append((d["mode"], b, i, int(d["point"]), pos))
+        return fut
+
+    def drag_to(self, position: np.ndarray) -> Future | None:
+        """What a gizmo drag to ``position`` (3,) mm does (the same command), for scripts."""
+        if self.gizmo is None:
+            raise InputError("pick a fibre first (Shift+click near it)", "fibre")
+        self._drag_start()
+        self.gizmo.position = tuple(float(x) for x in position)
+        return self._drag_end()
+
     # --- edits -------------------------------------------------------------------------------------
     def _need_selection(self) -> tuple[str, int]:
-        if self.model is None:
-            raise InputError("build the FE model first", "fibre")
+        self._need_model()
         if self.selected is None:
             raise InputError("pick a fibre first (Shift+click near it)", "fibre")
         return self.selected
 
     def edit(self, name: str, **args: Any) -> Future:
         """Apply a FibreEditor command in the worker thread; the view follows. Future -> its result."""
-        model = self.model
-        if model is None:
-            raise InputError("build the FE model first", "fibre")
+        model = self._need_model()
 
         def work() -> Any:
-            out = model.editor.apply(name, **args)
+            try:
+                out = model.editor.apply(name, **args)
+            except WorkbenchError as exc:
+                self.say(str(exc), error=True)
+                self._after_edit(model)
+                raise
+            self.say(f"{name.replace('_', ' ')} done")
             self._after_edit(model)
             return out
 
@@ -774,21 +820,32 @@ class ModellingPanel(PanelActions):
             return
         if self.selected is not None:
             b, i = self.selected
-            if i >= len(model.editor.muscles.bundle(b).fibres):
+            fibres = model.editor.muscles.bundle(b).fibres
+            if i >= len(fibres):
                 self.selected = None
+            else:
+                self.point = min(self.point, len(fibres[i]) - 1)
         with self._lock:
             self.nodes_mm = model.mesh.nodes.copy()
+            self.comparison = None
             self._solve_gen += 1
         if "mesh" in self._nodes:
             self._nodes["mesh"].vertices = model.mesh.nodes.astype(np.float32)
+        self._clear_compare()
         self._quiet(self.activation, 0.0)
         self.deform_text.content = "At rest (fibres changed)."
         self._refresh_fibres()
+        self._place_gizmo()
 
     def move_selected(self, offset: tuple[float, float, float] | None = None) -> Future:
         b, i = self._need_selection()
         off = [float(x) for x in (offset if offset is not None else self.offset.value)]
         return self.edit("move_fibre", bundle=b, index=i, offset=off)
+
+    def move_selected_bundle(self, offset: tuple[float, float, float] | None = None) -> Future:
+        b, _ = self._need_selection()
+        off = [float(x) for x in (offset if offset is not None else self.offset.value)]
+        return self.edit("move_bundle", bundle=b, offset=off)
 
     def add_copy_of_selected(self, offset: tuple[float, float, float] | None = None) -> Future:
         """Add a new fibre to the selected fibre's bundle: a copy of it moved by ``offset`` mm."""
@@ -804,10 +861,35 @@ class ModellingPanel(PanelActions):
         b, i = self._need_selection()
         return self.edit("delete_fibre", bundle=b, index=i)
 
+    def insert_point(self) -> Future:
+        """Insert a control point halfway between the selected point and the next (or the previous)."""
+        b, i = self._need_selection()
+        assert self.model is not None
+        f = self.model.editor.muscles.bundle(b).fibres[i]
+        k = min(self.point, len(f) - 2)
+        mid = (0.5 * (f[k] + f[k + 1])).tolist()
+        fut = self.edit("add_point", bundle=b, index=i, at=k + 1, position=mid)
+        fut.add_done_callback(lambda r: None if r.exception() else self.select(b, i, k + 1))
+        return fut
+
+    def delete_point(self) -> Future:
+        b, i = self._need_selection()
+        return self.edit("delete_point", bundle=b, index=i, point=int(self.point))
+
+    def mirror_selected(self) -> Future:
+        """Copy the selected fibre onto its partner of the other side, reflected in the mid-sagittal plane."""
+        b, i = self._need_selection()
+        assert self.model is not None
+        from workbench.errors import CommandError
+
+        try:
+            other, target = self.model.editor.partner_fibre(b, i, self.model.mid_x)
+        except CommandError as exc:
+            raise InputError(str(exc), "mirror") from None
+        return self.edit("mirror_fibre", bundle=b, index=i, plane_x=self.model.mid_x, target=target)
+
     def _history(self, which: str) -> Future:
-        model = self.model
-        if model is None:
-            raise InputError("build the FE model first", "fibre")
+        model = self._need_model()
 
         def work() -> bool:
             done = model.editor.undo() if which == "undo" else model.editor.redo()
@@ -824,9 +906,7 @@ class ModellingPanel(PanelActions):
 
     def save(self) -> tuple[Path, Path]:
         """Write the muscle set (JSON) and the fibre-editing session to the app's work folder."""
-        model = self.model
-        if model is None:
-            raise InputError("build the FE model first", "save")
+        model = self._need_model("save")
         d = self.model_dir()
         a = model.editor.muscles.save(d / "muscles.json")
         s = d / "fibre-session.json"
@@ -834,21 +914,36 @@ class ModellingPanel(PanelActions):
         self._notify(None, "Saved", f"{a} and {s}")
         return a, s
 
+    def load_fibres(self, path: str) -> Future:
+        """Replace the model's fibres by a fibre-set file (.json or ArtiSynth .mac); refused if it does not fit."""
+        model = self._need_model("fibres")
+        from workbench.modelling.fibre_files import load_fibre_set
+
+        p = Path(path).expanduser()
+
+        def work() -> EditableModel:
+            new = model.with_muscles(load_fibre_set(p, like=model.editor.muscles))
+            self._install_model(new)
+            self.say(f"loaded {p.name}")
+            return new
+
+        return self._run(work)
+
     # --- activation --------------------------------------------------------------------------------
     def solve_from_gui(self) -> Future | None:
         name = self.muscle.value
         if self.model is None or name == "(none)":
             return None
-        return self.activate(name, float(self.activation.value))
+        return self.activate(name, float(self.activation.value), compare=bool(self.compare_box.value))
 
-    def activate(self, muscle: str, activation: float) -> Future:
+    def activate(self, muscle: str, activation: float, compare: bool = False) -> Future:
         """Static deformation under one muscle (or group) at ``activation``; the newest request wins.
 
-        Future -> node positions (n, 3) mm, or None when a newer request superseded this one.
+        compare: also solve with the unedited fibres, and show that equilibrium as a wireframe with the
+        per-node difference as colours. Future -> node positions (n, 3) mm, or None when superseded.
         """
-        model = self.model
-        if model is None:
-            raise InputError("build the FE model first", "activation")
+        model = self._need_model("activation")
+        model.activations({muscle: activation})
         with self._lock:
             self._solve_gen += 1
             gen = self._solve_gen
@@ -857,23 +952,65 @@ class ModellingPanel(PanelActions):
         def work() -> FloatArray | None:
             if gen != self._solve_gen:
                 return None
-            x = model.deform({muscle: activation})
+            res: Comparison | None = None
+            if compare:
+                from workbench.modelling.compare import compare_edits
+
+                res = compare_edits(model, {muscle: activation})
+                x = res.after
+            else:
+                x = model.deform({muscle: activation})
             with self._lock:
                 if gen != self._solve_gen or model is not self.model:
                     return None
                 self.nodes_mm = x
+                self.comparison = res
             disp = np.linalg.norm(x - model.mesh.nodes, axis=1)
             mean_d = (x - model.mesh.nodes).mean(axis=0)
             if "mesh" in self._nodes:
                 self._nodes["mesh"].vertices = x.astype(np.float32)
             self._refresh_fibres()
-            self.deform_text.content = (
+            text = (
                 f"**{muscle}** at {activation:.2f}: max displacement {disp.max():.2f} mm; mean "
                 f"({mean_d[0]:+.2f}, {mean_d[1]:+.2f}, {mean_d[2]:+.2f}) mm (x right, y anterior, z up)"
             )
+            if res is not None:
+                self._show_compare(res)
+                f = res.figures()
+                tb, ta = (np.linalg.norm(f[k]) for k in ("tip_displacement_before_mm", "tip_displacement_after_mm"))
+                db, da = (np.linalg.norm(f[k]) for k in ("dorsum_displacement_before_mm",
+                                                         "dorsum_displacement_after_mm"))
+                text += (
+                    f"\n\n**Compared with the unedited fibres** (blue wireframe): surface difference max "
+                    f"{f['surface_difference_max_mm']:.2f} mm, mean {f['surface_difference_mean_mm']:.2f} mm; "
+                    f"tip moved {tb:.2f} -> {ta:.2f} mm, dorsum {db:.2f} -> {da:.2f} mm"
+                )
+            else:
+                self._clear_compare()
+            self.deform_text.content = text
             return x
 
         return self._run(work)
+
+    def _clear_compare(self) -> None:
+        for key in ("before", "difference"):
+            if key in self._nodes:
+                self._nodes.pop(key).remove()
+
+    def _show_compare(self, res: Comparison) -> None:
+        scene = self.app.server.scene
+        model = self.model
+        if model is None:
+            return
+        s = res.surface_nodes
+        with self.app.server.atomic():
+            self._clear_compare()
+            self._nodes["before"] = scene.add_mesh_simple(
+                "/model/before", res.before.astype(np.float32), res.boundary, color=BEFORE_COLOR, wireframe=True,
+                opacity=0.7, side="double", cast_shadow=False, receive_shadow=False)
+            self._nodes["difference"] = scene.add_point_cloud(
+                "/model/difference", res.after[s].astype(np.float32), difference_colors(res.difference[s]),
+                point_size=0.12 * model.element_size, point_shape="circle", precision="float32")
 
 
 def _centroids(nodes: np.ndarray, mesh: Mesh) -> FloatArray:

@@ -15,12 +15,16 @@ import threading
 import time
 from concurrent.futures import Future
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import viser
 
 from workbench.app.panels.base import PanelActions
 from workbench.errors import CommandError, WorkbenchError
+from workbench.segmentation.params import PRESET_PREALIGN
+
+if TYPE_CHECKING:
+    from workbench.app.view import WorkbenchApp
 
 log = logging.getLogger(__name__)
 
@@ -31,9 +35,9 @@ TOOL_HINT = ("Boundary point: a click marks where the true boundary is, a drag f
              "through that point. Move whole template: a click pulls the whole template toward it "
              "(initialisation mode only).")
 MODES = {"init": "Initialisation (whole template, rigid)", "deform": "Deformation (local, shape matching)"}
-#: the ``prealign`` method of *Segment*'s first stage: "similarity" (mutual information from the current
-#: pose); the engine's "global" start also searches rotations and positions over the whole image
-SEGMENT_PREALIGN = "similarity"
+#: the ``prealign`` method of *Segment*'s first stage: the validated preset's global start, which searches
+#: rotations and positions over the whole image and so assumes no shared frame with the source
+SEGMENT_PREALIGN = PRESET_PREALIGN["validated"]
 #: iterations of the initialisation stage of *Segment*
 INIT_ITERATIONS = 60
 #: after *Segment*, a gesture runs the loop until the surface converges or for at most this many
@@ -85,7 +89,7 @@ class SegmentPanel(PanelActions):
 
     ACTION = "segment panel action"
 
-    def __init__(self, app: Any) -> None:
+    def __init__(self, app: WorkbenchApp) -> None:
         self.app = app
         self.last_error: str | None = None
         self.param_inputs: dict[str, viser.GuiNumberHandle[Any]] = {}
