@@ -25,7 +25,7 @@ def test_reused_factorization_solves_drifting_matrices() -> None:
     assert lin.factorizations < 12  # the factors were reused for some of the matrices
 
 
-def test_factorize_without_cholespy_and_for_indefinite_matrices(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+def test_factorize_with_lu_and_for_indefinite_matrices() -> None:
     import workbench.fem.linear as lin
 
     rng = np.random.default_rng(2)
@@ -37,7 +37,8 @@ def test_factorize_without_cholespy_and_for_indefinite_matrices(monkeypatch) -> 
     for A in (spd, indefinite):
         x = lin.factorize(A)(b)
         np.testing.assert_allclose(A @ x, b, atol=1e-9)
-    monkeypatch.setattr(lin, "CholeskySolverD", None)
-    solve = lin.factorize(spd)
+    assert lin.factorize(spd).cholesky is True  # type: ignore[attr-defined]
+    assert lin.factorize(indefinite).cholesky is False  # type: ignore[attr-defined]
+    solve = lin.factorize(spd, cholesky=False)
     assert solve.cholesky is False  # type: ignore[attr-defined]
     np.testing.assert_allclose(spd @ solve(b), b, atol=1e-9)

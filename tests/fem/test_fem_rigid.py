@@ -40,7 +40,7 @@ def test_mass_properties_of_box_and_sphere() -> None:
 
 def body_only_model(**body_kw: object) -> FEModel:
     """A model whose FE part is one fixed tetrahedron, so only the bodies move."""
-    tet = Mesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]) * 0.01 + [5.0, 5.0, 5.0], {"tet4": [[0, 1, 2, 3]]})
+    tet = Mesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]) * 0.01 + [5.0, 5.0, 5.0], {"tet4": np.array([[0, 1, 2, 3]])})
     model = FEModel(tet, MooneyRivlin(), gravity=body_kw.pop("gravity", (0.0, 0.0, 0.0)))  # type: ignore[arg-type]
     model.fix_nodes(range(4))
     return model
@@ -58,7 +58,8 @@ def test_free_fall_matches_closed_form() -> None:
     assert z[-1] == pytest.approx(-0.5 * 9.81 * t[-1] ** 2, rel=0.02)  # the continuous solution
 
 
-def spring_run(h: float, k: float, zeta: float, periods: float) -> tuple[np.ndarray, np.ndarray, float, float]:
+def spring_run(h: float, k: float, zeta: float, periods: float,
+               method: str = "linearised") -> tuple[np.ndarray, np.ndarray, float, float]:
     model = body_only_model()
     box = trimesh.creation.box(extents=(0.01, 0.01, 0.01))
     body = model.add_rigid_body(RigidBody.from_surface("b", box.vertices + [0.1, 0.0, 0.0], box.faces, 1000.0))
@@ -69,7 +70,7 @@ def spring_run(h: float, k: float, zeta: float, periods: float) -> tuple[np.ndar
                            LinearSpring(k, 0.09, damping=d))
     T = 2 * np.pi / w0
     every = int(round(0.01 * T / h))
-    traj = forward_simulate(model, {}, periods * T, h=h, record_every=every)
+    traj = forward_simulate(model, {}, periods * T, h=h, record_every=every, method=method)
     return traj.times, traj.body_positions[:, 0, 0] - 0.09, w0, T
 
 
@@ -126,7 +127,7 @@ def test_tmj_curve_constraint_is_one_sided() -> None:
     curve = np.column_stack([np.zeros_like(s), s, -0.004 + 5.0 * s**2])  # sagittal (y-z) profile
     condyle = model.body_point("jaw", (0.0, 0.004, 0.01))  # at the centre of mass
     # tangent along +y, axis +x: the allowed side is x cross y = +z (above the eminence)
-    tmj = CurveConstraint("tmj", condyle, curve, axis=(1.0, 0.0, 0.0))
+    tmj = CurveConstraint("tmj", condyle, curve, axis=np.array([1.0, 0.0, 0.0]))
     model.add_constraint(tmj)
     gaps, ys = [], []
     for _ in range(200):

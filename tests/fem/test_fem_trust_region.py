@@ -143,7 +143,8 @@ def test_tongue_under_gravity_matches_scikit_fem(artisynth_dir: Path, capfd: pyt
     r = static_solve(fe)
     u = float(np.linalg.norm(fe.state.x - fe.mesh.nodes, axis=1).max())
     assert u * 1000 == pytest.approx(4.758039, rel=1e-6)
-    assert r.iterations <= 6
+    assert r.iterations - r.kept_tangents <= 6  # tangent evaluations
+    assert r.factorizations <= 2
     assert capfd.readouterr().out == ""
 
 
@@ -153,4 +154,20 @@ def test_cholesky_of_an_indefinite_matrix_prints_nothing(capfd: pytest.CaptureFi
     assert not getattr(solve, "cholesky", True)
     b = np.array([1.0, 2.0, 3.0])
     np.testing.assert_allclose(A @ solve(b), b, rtol=1e-12)
+    assert capfd.readouterr().out == ""
+
+
+def test_tongue_under_20_g_matches_scikit_fem(artisynth_dir: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    """The same tongue under 20 g along the +x axis of ArtiSynth's frame (the model's -y, posterior, in
+    RAS): max |u| 86.231164 mm, scikit-fem's value for that case, in at most 35 Newton iterations."""
+    from workbench.anatomy.artisynth import import_artisynth, to_ras
+    from workbench.anatomy.build import build_fe
+
+    fe, _ = build_fe(import_artisynth(artisynth_dir), bones="fixed", material={"bulk_log": 0.0})
+    fe.gravity = to_ras(np.array([20 * 9.81, 0.0, 0.0]))
+    np.testing.assert_allclose(fe.gravity, [0.0, -20 * 9.81, 0.0], atol=1e-12)
+    r = static_solve(fe)
+    u = float(np.linalg.norm(fe.state.x - fe.mesh.nodes, axis=1).max())
+    assert u * 1000 == pytest.approx(86.231164, rel=1e-6)
+    assert r.iterations <= 35
     assert capfd.readouterr().out == ""

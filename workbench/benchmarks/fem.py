@@ -7,8 +7,9 @@ bundle (fibres from the jaw attachment towards each element) is activated to 10 
 
 With the ArtiSynth data it also times the cross-checked static cases of the imported tongue alone
 (attachments fixed, Mooney-Rivlin C10 1037 Pa, C20 486 Pa, kappa 100 C10, quadratic bulk term, mean
-dilatation) under gravity and under 20 g along +x, and the coupled tongue-jaw-hyoid model at h = 10 ms,
-each figure printed next to its target; ``--json PATH`` writes the figures.
+dilatation) under gravity and under 20 g along the +x axis of ArtiSynth's frame (the model's -y, posterior,
+in RAS), and the coupled tongue-jaw-hyoid model at h = 10 ms, each figure printed next to its target;
+``--json PATH`` writes the figures.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import os
 import statistics
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +30,7 @@ from workbench.fem.actuators import BlemkerFibre
 from workbench.fem.materials import MooneyRivlin
 from workbench.fem.mesh import Mesh
 from workbench.fem.model import FEModel
-from workbench.fem.solvers import forward_simulate, static_solve
+from workbench.fem.solvers import forward_simulate, implicit_step, implicit_step_stats, static_solve, step
 from workbench.fem.structured import structured_hex_mesh
 
 GEOMETRY = artisynth_dir() / "models" / "tongue3d" / "geometry"
@@ -45,10 +46,11 @@ def tongue_mesh(geometry: Path = GEOMETRY) -> tuple[Mesh, np.ndarray, str]:
         index = {int(i): k for k, i in enumerate(nodes[order, 0])}
         conn = np.vectorize(index.__getitem__)(elem[:, :8])
         fixed: list[int] = []
+        rows = np.argsort(order)  # row of the file -> row of the sorted node array
         for name in ("jawAttachments.txt", "hyoidAttachments.txt"):
             p = geometry / name
-            if p.is_file():
-                fixed += [index[int(t)] for t in p.read_text().split()]
+            if p.is_file():  # zero-based rows of tongue.node, as ArtiSynth reads them
+                fixed += [int(rows[int(t)]) for t in p.read_text().split()]
         if not fixed:  # fall back to the lowest nodes
             fixed = [int(i) for i in np.flatnonzero(X[:, 2] < X[:, 2].min() + 0.005)]
         return Mesh(X, {"hex8": conn}), np.unique(fixed), "ArtiSynth generic tongue (../shared)"
@@ -140,15 +142,18 @@ def make_figures(out: Path) -> list[Path]:
 
 
 def _artisynth_static(repeats: int) -> dict[str, dict[str, object]]:
-    from workbench.anatomy.artisynth import import_artisynth
+    from workbench.anatomy.artisynth import import_artisynth, to_ras
     from workbench.anatomy.build import build_fe
 
     tj = import_artisynth(GEOMETRY.parents[2])
     out: dict[str, dict[str, object]] = {}
     warm, _ = build_fe(tj, bones="fixed", material={"bulk_log": 0.0})
     static_solve(warm)  # loads the compiled kernels and starts their threads outside the timings
-    cases = {"gravity": ((0.0, 0.0, -9.81), 0.25, None), "20 g along +x": ((20 * 9.81, 0.0, 0.0), 2.0, 35)}
-    for label, (g, t_goal, it_goal) in cases.items():
+    # ArtiSynth's +x axis is the model's -y (posterior) in RAS: the cross-check's 20 g case
+    along_x = tuple(float(c) for c in to_ras(np.array([20 * 9.81, 0.0, 0.0])))
+    cases = {"gravity": ((0.0, 0.0, -9.81), 0.25, None, 4.758039),
+             "20 g along ArtiSynth +x": (along_x, 2.0, 35, 86.231164)}
+    for label, (g, t_goal, it_goal, u_ref) in cases.items():
         ts, cs, r, u = [], [], None, 0.0
         for _ in range(repeats):
             fe, _ = build_fe(tj, bones="fixed", material={"bulk_log": 0.0})
@@ -160,41 +165,94 @@ def _artisynth_static(repeats: int) -> dict[str, dict[str, object]]:
             u = float(np.linalg.norm(fe.state.x - fe.mesh.nodes, axis=1).max())
         assert r is not None
         t = statistics.median(ts)
-        goal = f"goal <= {t_goal} s" + (f", <= {it_goal} iterations" if it_goal else "")
+        goal = f"goal <= {t_goal} s" + (f"; {r.iterations} Newton iterations [goal <= {it_goal}]" if it_goal else "")
+        rel = abs(1000 * u - u_ref) / u_ref
         print(f"tongue alone (ArtiSynth import, attachments fixed), {label}: median {t:.3f} s wall, "
-              f"{statistics.median(cs):.3f} s CPU over {repeats} runs [{goal}]; {r.iterations} Newton iterations, {r.factorizations} factorisations, {r.trials} trial "
-              f"steps, {r.cg_iterations} CG iterations; max |u| {1000 * u:.6f} mm")
-        out[label] = {"median_s": t, "times_s": ts, "median_cpu_s": statistics.median(cs), "iterations": r.iterations, "factorizations": r.factorizations,
-                      "trials": r.trials, "cg_iterations": r.cg_iterations, "max_displacement_mm": 1000 * u,
-                      "goal_s": t_goal, "goal_iterations": it_goal or 0}
+              f"{statistics.median(cs):.3f} s CPU over {repeats} runs [{goal}]; {r.iterations} Newton iterations, "
+              f"{r.kept_tangents} on a kept tangent, {r.factorizations} factorisations, {r.trials} trial steps, "
+              f"{r.cg_iterations} CG iterations; "
+              f"max |u| {1000 * u:.6f} mm against the cross-check's {u_ref} mm: relative difference {rel:.1e} "
+              "[goal <= 1e-6]")
+        out[label] = {"gravity_m_s2": list(g), "median_s": t, "times_s": ts, "median_cpu_s": statistics.median(cs),
+                      "iterations": r.iterations, "kept_tangents": r.kept_tangents,
+                      "factorizations": r.factorizations, "trials": r.trials,
+                      "cg_iterations": r.cg_iterations, "max_displacement_mm": 1000 * u,
+                      "reference_mm": u_ref, "relative_difference": rel, "goal_s": t_goal,
+                      "goal_iterations": it_goal or 0}
+    return out
+
+
+def _timed_steps(make: Callable[[], tuple[FEModel, dict[str, float]]], method: str, n: int, h: float,
+                 repeats: int) -> tuple[list[float], list[float], FEModel, np.ndarray]:
+    """Runs n steps of ``method`` ("linearised" or "implicit") on fresh models ``repeats`` times, after
+    one untimed step (the first factorisation). Returns (wall s, CPU s, last model, its node positions
+    after each step (n, nodes, 3))."""
+    walls, cpus = [], []
+    model, nodes = None, np.zeros(0)
+    for _ in range(repeats):
+        model, ctl = make()
+        _one_step(model, ctl, method, h)
+        xs = []
+        t0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(n):
+            _one_step(model, ctl, method, h)
+            xs.append(model.state.x)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+        nodes = np.array(xs)
+    assert model is not None
+    return walls, cpus, model, nodes
+
+
+def _one_step(model: FEModel, ctl: dict[str, float], method: str, h: float) -> None:
+    if method == "linearised":
+        step(model, h, ctl)
+    else:
+        implicit_step(model, h, ctl, newton=method == "newton")
+
+
+def _dynamics(label: str, make: Callable[[], tuple[FEModel, dict[str, float]]], goal: float, repeats: int,
+              duration: float, h: float, check_steps: int) -> dict[str, object]:
+    """Times the linearised and the implicit (chord) steps over ``duration``; the chord run's nodes
+    against Newton's method on the same equations over the first ``check_steps`` steps."""
+    n = int(round(duration / h))
+    out: dict[str, object] = {"goal_real_time_factor": goal, "steps": n}
+    for method in ("linearised", "implicit"):
+        walls, cpus, model, nodes = _timed_steps(make, method, n, h, repeats)
+        w, c = statistics.median(walls), statistics.median(cpus)
+        extra = ""
+        fig: dict[str, object] = {"ms_per_step": 1000 * w / n, "real_time_factor": duration / w,
+                                  "cpu_ms_per_step": 1000 * c / n, "walls_s": walls, "ndof": model.ndof}
+        if method == "implicit":
+            st = implicit_step_stats(model)
+            k = min(check_steps, n)
+            _, _, ref_model, ref = _timed_steps(make, "newton", k, h, 1)
+            span = float(np.abs(ref[-1] - ref_model.mesh.nodes).max())
+            diff = float(np.abs(nodes[:k] - ref).max()) / span
+            extra = (f"; {st.iterations / (st.steps or 1):.1f} corrections and {st.refreshes / (st.steps or 1):.2f} "
+                     f"factorisations per step; nodes against Newton's method over {k} steps: {diff:.1e} of the "
+                     "displacement [goal <= 1e-6]")
+            fig.update({"corrections_per_step": st.iterations / (st.steps or 1),
+                        "factorisations_per_step": st.refreshes / (st.steps or 1),
+                        "newton_check_steps": k, "relative_difference_to_newton": diff})
+        print(f"{label} ({model.ndof} dof), h = {1000 * h:.0f} ms, {n} steps, {method} step: median "
+              f"{1000 * w / n:.1f} ms per step wall ({duration / w:.2f}x real time) [goal >= {goal:g}x], "
+              f"{1000 * c / n:.1f} ms per step CPU ({duration / c:.2f}x){extra}")
+        out[method] = fig
     return out
 
 
 def _artisynth_coupled(repeats: int, duration: float, h: float) -> dict[str, object]:
     from workbench.anatomy.artisynth import import_artisynth
     from workbench.anatomy.build import build_fe
-    from workbench.fem.solvers import step
 
     tj = import_artisynth(GEOMETRY.parents[2])
-    walls, cpus = [], []
-    n = int(round(duration / h))
-    ndof = 0
-    for _ in range(repeats):
+
+    def make() -> tuple[FEModel, dict[str, float]]:
         fe, _ = build_fe(tj, bones="coupled")
-        ndof = fe.ndof
-        ctl = {"jaw_openers": 0.05} if "jaw_openers" in fe.control_names else {}
-        step(fe, h, ctl)  # warm-up (first factorisation)
-        t0, c0 = time.perf_counter(), time.process_time()
-        for _ in range(n):
-            step(fe, h, ctl)
-        walls.append(time.perf_counter() - t0)
-        cpus.append(time.process_time() - c0)
-    w, c = statistics.median(walls), statistics.median(cpus)
-    print(f"coupled tongue-jaw-hyoid (ArtiSynth import, {ndof} dof), h = {1000 * h:.0f} ms, {n} steps: median "
-          f"{1000 * w / n:.1f} ms per step wall ({duration / w:.2f}x real time) [goal >= 1x], {1000 * c / n:.1f} ms "
-          f"per step CPU ({duration / c:.2f}x)")
-    return {"ms_per_step": 1000 * w / n, "real_time_factor": duration / w, "cpu_ms_per_step": 1000 * c / n,
-            "goal_real_time_factor": 1.0, "steps": n, "ndof": ndof, "walls_s": walls}
+        return fe, ({"jaw_openers": 0.05} if "jaw_openers" in fe.control_names else {})
+
+    return _dynamics("coupled tongue-jaw-hyoid (ArtiSynth import)", make, 1.0, repeats, duration, h, 10)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -231,31 +289,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"static equilibrium, 10 % GG: median {statistics.median(ts):.3f} s wall, {statistics.median(cs):.3f} s CPU "
           f"over {args.repeats} runs ({its[0]} Newton iterations, max displacement {1000 * disp[0]:.2f} mm; "
           "goal <= 3 s, aim 1 s)")
-    walls, cpus, facts, pcg = [], [], [], []
-    n = 1
-    disp_dyn = 0.0
-    for _ in range(args.repeats):
-        model = build(mesh, fixed)
-        t0, c0 = time.perf_counter(), time.process_time()
-        traj = forward_simulate(model, {"GG": 0.1}, args.duration, h=args.h)
-        walls.append(time.perf_counter() - t0)
-        cpus.append(time.process_time() - c0)
-        n = len(traj.times) - 1
-        lin = model.linear_solver("dynamic")
-        facts.append(lin.factorizations)
-        pcg.append(lin.iterations)
-        disp_dyn = float(np.linalg.norm(traj.nodes[-1] - mesh.nodes, axis=1).max())
-    w, c = statistics.median(walls), statistics.median(cpus)
-    print(f"implicit dynamics, tongue alone, h = {1000 * args.h:.0f} ms, {n} steps: median {1000 * w / n:.1f} ms per "
-          f"step wall ({args.duration / w:.2f}x real time) [goal >= 2x], {1000 * c / n:.1f} ms per step CPU "
-          f"({args.duration / c:.2f}x real time); {facts[0]} factorisations, {pcg[0]} preconditioned CG iterations; "
-          f"max displacement after {args.duration:.2f} s {1000 * disp_dyn:.2f} mm")
-    results["tongue_alone_dynamics"] = {"ms_per_step": 1000 * w / n, "real_time_factor": args.duration / w,
-                                        "cpu_ms_per_step": 1000 * c / n,
-                                        "goal_real_time_factor": 2.0, "steps": n, "walls_s": walls}
+    def make() -> tuple[FEModel, dict[str, float]]:
+        return build(mesh, fixed), {"GG": 0.1}
+
+    results["tongue_alone_dynamics"] = _dynamics("tongue alone", make, 2.0, args.repeats, args.duration, args.h, 10)
+    n = int(round(args.duration / args.h))
+    ref_nodes = forward_simulate(build(mesh, fixed), {"GG": 0.1}, args.duration, h=args.h).nodes
     # lagged tangent: the step matrix is refactorised every 10 steps only
     walls, cpus, diffs = [], [], []
-    ref_nodes = traj.nodes
     for _ in range(args.repeats):
         model = build(mesh, fixed)
         t0, c0 = time.perf_counter(), time.process_time()
@@ -267,6 +308,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"  with tangent_interval=10 (lagged step matrix): {1000 * w / n:.1f} ms per step wall "
           f"({args.duration / w:.2f}x real time), {1000 * c / n:.1f} ms CPU ({args.duration / c:.2f}x); nodes differ "
           f"from the per-step tangent run by at most {1e6 * diffs[0]:.1f} um over the run")
+    results["tongue_alone_lagged_tangent_interval_10"] = {
+        "ms_per_step": 1000 * w / n, "real_time_factor": args.duration / w, "cpu_ms_per_step": 1000 * c / n,
+        "max_node_difference_um": 1e6 * diffs[0], "walls_s": walls}
     if (GEOMETRY / "tongue.node").is_file():
         results["coupled_dynamics"] = _artisynth_coupled(args.repeats, args.duration, args.h)
     load = os.getloadavg()[0]

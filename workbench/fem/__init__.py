@@ -48,7 +48,7 @@ Model building (:mod:`workbench.fem.model`)
         ``model.displaced(state, du, h=1, set_velocity=False)``; ``model.reduced_velocity(state)``.
 
 Solvers (:mod:`workbench.fem.solvers`); failures raise ``ConvergenceError`` and leave the state unchanged.
-Linear systems are solved by sparse Cholesky (``cholespy`` if installed, else SuperLU); one factorisation
+Linear systems are solved by sparse Cholesky (``cholespy``, or SuperLU for a matrix that is not positive definite); one factorisation
 is reused over steps / Newton iterations through preconditioned CG (``model.linear_solver(purpose)``,
 :class:`workbench.fem.linear.ReusedFactorization`), and refreshed when CG needs more than 8 iterations.
     ``static_solve(model, activations=None, load_steps=1, tol=1e-8, max_iter=60) -> StaticResult``
@@ -60,8 +60,11 @@ is reused over steps / Newton iterations through preconditioned CG (``model.line
     ``step(model, h=0.01, activations=None, tangent_interval=1)``: one constrained linearly implicit
         backward-Euler step (``tangent_interval`` > 1 reuses the factorised step matrix for that many
         steps: about 2.5x faster per step, larger time-discretisation error in fast transients).
-    ``forward_simulate(model, activations, duration, h=0.01, record_every=1, tangent_interval=1)
-        -> Trajectory`` with ``times`` (T,),
+    ``implicit_step(model, h=0.01, activations=None, newton=False, tol=1e-9)``: one fully implicit
+        backward-Euler step by chord iterations on a kept, factorised step matrix (refactorised when they
+        slow down; ``newton=True`` at every iterate); ``implicit_step_stats(model)`` counts them.
+    ``forward_simulate(model, activations, duration, h=0.01, record_every=1, tangent_interval=1,
+        method="linearised" | "implicit" | "newton") -> Trajectory`` with ``times`` (T,),
         ``nodes`` (T,n,3) m, ``body_positions`` (T,nb,3), ``body_rotations`` (T,nb,3,3),
         ``markers`` (T,nm,3), ``activations`` (T,nc). ``activations``: name -> constant, callable(t),
         or ``(times, values)`` (piecewise linear).
@@ -101,6 +104,7 @@ from workbench.fem.solvers import (
     StepSystem,
     Trajectory,
     forward_simulate,
+    implicit_step,
     static_solve,
     step,
     step_system,
@@ -110,6 +114,6 @@ from workbench.fem.structured import structured_hex_mesh
 __all__ = [
     "BlemkerFibre", "BodyPoint", "LinearSpring", "CurveConstraint", "FEModel", "FixedPoint", "Marker", "Mesh",
     "MooneyRivlin", "NeoHookean", "NodePoint", "PeckLaw", "PointJoint", "RigidBody", "State",
-    "StaticResult", "StepSystem", "Trajectory", "forward_simulate", "static_solve", "step",
+    "StaticResult", "StepSystem", "Trajectory", "forward_simulate", "implicit_step", "static_solve", "step",
     "step_system", "structured_hex_mesh",
 ]

@@ -191,6 +191,8 @@ class Assembler:
         dvols: list[np.ndarray] = []
         mode = (3 if theta is not None else 1) if mean_dilatation else 2
         energy = 0.0
+        projected = 0
+        unprojected: list[np.ndarray] = []
         x = np.ascontiguousarray(x, dtype=np.float64)
         fpar = np.array([[fs.activation, fs.law.sigma_max, fs.law.lambda_opt, fs.law.lambda_star / fs.law.lambda_opt,
                           fs.law.p1, fs.law.p2, fs.law.p3, fs.law.p4] for fs in fibres]).reshape(len(fibres), 8)
@@ -201,18 +203,31 @@ class Assembler:
             th = np.ascontiguousarray(theta[el], dtype=np.float64) if theta is not None else np.zeros(0)
             vol = np.zeros(m if mean_dilatation else 0)
             dvol = np.zeros((m, b.dofs.shape[1]) if mean_dilatation else (0, b.dofs.shape[1]))
-            en, bad = element_kernel(x, b.conn, b.G, b.wJ, np.ascontiguousarray(coef[el]), kappa[el],
-                                     bulk_log[el], mode, fptr, fidx, fdir, fpar,
-                                     need_tangent, b.dofs, b.scatter, grad, data, th, vol, dvol, data_psd,
-                                     get_num_threads())
+            # with several blocks and the projection, each block's tangent is kept apart: a block with
+            # no indefinite element matrix leaves data_psd untouched and adds its tangent there later
+            part = np.zeros(self.nnz) if psd and need_tangent and len(self.blocks) > 1 else data
+            # a force evaluation is cheap next to thread start-up on a shared machine: one thread
+            en, bad, nproj = element_kernel(x, b.conn, b.G, b.wJ, np.ascontiguousarray(coef[el]), kappa[el],
+                                            bulk_log[el], mode, fptr, fidx, fdir, fpar,
+                                            need_tangent, b.dofs, b.scatter, grad, part, th, vol, dvol, data_psd,
+                                            get_num_threads() if need_tangent else 1)
             if bad >= 0:
                 raise InvertedElementError(el[bad:bad + 1])
+            if part is not data:
+                data += part
+                if not nproj:
+                    unprojected.append(part)
+            projected += nproj
             energy += en
             if volumes is not None:
                 volumes[el] = vol
                 dvols.append(dvol)
         K = self.csr(data) if need_tangent else None
-        Kp = self.csr(data_psd) if need_tangent and psd else None
+        Kp = None
+        if need_tangent and psd:  # the tangent itself when no element matrix was indefinite
+            for part in unprojected if projected else []:
+                data_psd += part
+            Kp = self.csr(data_psd) if projected else K
         return Evaluation(energy, grad, K, Kp, volumes, dvols)
 
     def volume_change(self, ev: Evaluation, dx: np.ndarray) -> np.ndarray:

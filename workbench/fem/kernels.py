@@ -391,7 +391,7 @@ def element_kernel(x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarra
                    kappa: np.ndarray, blog: np.ndarray, bulk_mode: int, fptr: np.ndarray, fidx: np.ndarray,
                    fdir: np.ndarray, fpar: np.ndarray, need_tangent: bool, dofs: np.ndarray, scatter: np.ndarray,
                    grad: np.ndarray, data: np.ndarray, theta: np.ndarray, vol: np.ndarray, dvol: np.ndarray,
-                   data_psd: np.ndarray, nthreads: int = 1) -> tuple[float, int]:
+                   data_psd: np.ndarray, nthreads: int = 1) -> tuple[float, int, int]:
     """Adds the elements' energy gradient to grad (3n,) and tangent to the CSR data (nnz,).
 
     coef (m, 5) Mooney-Rivlin coefficients; kappa (m,), blog (m,) bulk term; bulk_mode as in
@@ -402,8 +402,10 @@ def element_kernel(x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarra
     data_psd has the length of data, it also receives the tangent with each element matrix projected on
     the positive semi-definite cone (negative eigenvalues set to zero; matrices with none below -1e-9 x
     their largest diagonal entry are kept), a modified tangent that is positive semi-definite by
-    construction up to that tolerance. The elements are split in ``nthreads`` chunks evaluated in
-    parallel. Returns (energy J, first element with a non-positive Jacobian, or -1).
+    construction up to that tolerance; when no element matrix needs the projection data_psd is left
+    untouched (the projected tangent is the tangent). The elements are split in ``nthreads`` chunks
+    evaluated in parallel. Returns (energy J, first element with a non-positive Jacobian or -1, number
+    of projected element matrices).
     """
     m, k = G.shape[0], G.shape[2]
     nk = 3 * k
@@ -415,8 +417,13 @@ def element_kernel(x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarra
     bad = _all_elements(x, conn, G, wJ, coef, kappa, blog, bulk_mode, fptr, fidx, fdir, fpar, need_tangent, theta,
                         energy, fe, Ke, vol, dvol, Kp, psd, nthreads)
     if bad >= 0:
-        return 0.0, bad
+        return 0.0, bad, 0
+    nproj = 0
     if psd:
+        for e in range(m):
+            if not np.isnan(Kp[e, 0, 0]):
+                nproj += 1
+    if nproj:
         for e in range(m):
             src = Ke[e] if np.isnan(Kp[e, 0, 0]) else Kp[e]
             for r_ in range(nk):
@@ -432,4 +439,4 @@ def element_kernel(x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarra
             for r_ in range(nk):
                 for col in range(nk):
                     data[scatter[e, r_ * nk + col]] += Ke[e, r_, col]
-    return total, -1
+    return total, -1, nproj

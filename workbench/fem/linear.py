@@ -1,7 +1,7 @@
 """Sparse direct solves that reuse one factorisation over many similar matrices.
 
 ``ReusedFactorization.solver(A)`` returns a function solving ``A x = b``. It factorises A (sparse
-Cholesky through ``cholespy`` when installed and A is positive definite, else SuperLU); for later
+Cholesky through ``cholespy`` when A is positive definite, else SuperLU); for later
 matrices of the same pattern (the next time step, the next Newton iteration) it runs conjugate
 gradients preconditioned by the stored factors, which converge in a few iterations while the matrix
 changes slowly, and refactorises when they do not (so every solve meets the tolerance).
@@ -19,16 +19,12 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from cholespy import CholeskySolverD, MatrixType
 
 from workbench.errors import ConvergenceError
 
 log = logging.getLogger(__name__)
 
-try:  # optional, faster sparse Cholesky
-    from cholespy import CholeskySolverD, MatrixType
-except ImportError:  # pragma: no cover - depends on the environment
-    CholeskySolverD = None
-    MatrixType = None
 
 
 def _flush_c_stdio() -> None:
@@ -69,7 +65,7 @@ def factorize(A: sp.spmatrix, cholesky: bool = True) -> Callable[[np.ndarray], n
     """
     A = sp.csc_matrix(A)
     n = A.shape[0]
-    if cholesky and CholeskySolverD is not None:
+    if cholesky:
         try:
             def solve_ch(b: np.ndarray) -> np.ndarray:
                 b = np.ascontiguousarray(b, dtype=np.float64)

@@ -46,7 +46,13 @@ class State:
 
 
 @dataclass
-class Bundle:
+class ContinuumBundle:
+    """A Blemker continuum muscle bundle as the FE model holds it: elements (k,) and their fibre set.
+
+    (The anatomical description of a bundle, with node-polyline fibres and a maximum force, is
+    ``workbench.muscles.bundles.Bundle``.)
+    """
+
     name: str
     elements: np.ndarray
     fibres: FibreSet
@@ -64,7 +70,13 @@ class FibreMuscle:
 
 
 @dataclass
-class AxialMuscle:
+class AxialActuator:
+    """A Peck muscle or a passive spring between two points, as the FE model holds it.
+
+    (The anatomical description of a jaw muscle, with its bodies and Peck parameters, is
+    ``workbench.muscles.bundles.AxialMuscle``; its ``law`` gives the ``PeckLaw`` used here.)
+    """
+
     name: str
     origin: Point
     insertion: Point
@@ -128,9 +140,9 @@ class FEModel:
         self._fixed = np.zeros((nn, 3), bool)
         self._attached = np.full(nn, -1)
         self._attach_local = np.zeros((nn, 3))
-        self.bundles: dict[str, Bundle] = {}
+        self.bundles: dict[str, ContinuumBundle] = {}
         self.fibre_muscles: dict[str, FibreMuscle] = {}
-        self.axial_muscles: dict[str, AxialMuscle] = {}
+        self.axial_muscles: dict[str, AxialActuator] = {}
         self.exciters: dict[str, dict[str, float]] = {}
         self.constraints: list = []
         self.markers: list[Marker] = []
@@ -216,7 +228,7 @@ class FEModel:
         return BodyPoint(body, (float(loc[0]), float(loc[1]), float(loc[2])))
 
     def add_bundle(self, name: str, elements: Sequence[int] | np.ndarray, directions: np.ndarray,
-                   fibre: BlemkerFibre | None = None, stiffening: bool = True) -> Bundle:
+                   fibre: BlemkerFibre | None = None, stiffening: bool = True) -> ContinuumBundle:
         """Continuum muscle bundle on elements (k,) with fibre directions (k, 3) or (k, Q, 3) (reference)."""
         self._check_name(name)
         el = np.asarray(elements, dtype=np.int64).ravel()
@@ -244,7 +256,7 @@ class FEModel:
             rows[b.cell_type] = el[inb] - b.elements[0]
             dirs[b.cell_type] = dq / nrm
         fs = FibreSet(fibre or BlemkerFibre(), rows, dirs)
-        bundle = Bundle(name, el, fs, stiffening)
+        bundle = ContinuumBundle(name, el, fs, stiffening)
         self.bundles[name] = bundle
         return bundle
 
@@ -278,12 +290,12 @@ class FEModel:
         return fm
 
     def add_axial_muscle(self, name: str, origin: Point, insertion: Point,
-                         law: PeckLaw | LinearSpring) -> AxialMuscle:
+                         law: PeckLaw | LinearSpring) -> AxialActuator:
         """Axial muscle (PeckLaw) or passive spring (LinearSpring) between two points."""
         self._check_name(name)
         if not isinstance(law, PeckLaw | LinearSpring):
             raise InputError("law must be a PeckLaw or LinearSpring", name)
-        m = AxialMuscle(name, origin, insertion, law)
+        m = AxialActuator(name, origin, insertion, law)
         self.axial_muscles[name] = m
         return m
 

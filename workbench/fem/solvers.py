@@ -14,8 +14,9 @@ region). On failure (an inverted element, no convergence) they raise
 from __future__ import annotations
 
 import logging
+import weakref
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -97,6 +98,7 @@ class StaticResult:
     cg_iterations: int = 0  #: preconditioned CG iterations of the trust-region subproblems
     reference_force: float = 0.0  #: the force norm the tolerance is relative to (N)
     factorizations: int = 0  #: sparse Cholesky factorisations (the preconditioner is reused while it works)
+    kept_tangents: int = 0  #: iterations on the previous iteration's tangent (chord steps, no tangent evaluation)
 
 
 def steihaug_cg(K: sp.spmatrix, g: np.ndarray, M: sp.spmatrix, Minv: Callable[[np.ndarray], np.ndarray],
@@ -187,7 +189,7 @@ def static_solve(model: FEModel, activations: Mapping[str, float] | None = None,
     target_x = state.x.copy()
     fixed = model._fixed
     moved_from = np.where(fixed, model.prescribed_from, target_x)
-    counts = {"it": 0, "trials": 0, "cg": 0, "factorizations": 0}
+    counts = {"it": 0, "trials": 0, "cg": 0, "factorizations": 0, "kept": 0}
     res = 0.0
     energy = 0.0
     f_ref = 0.0
@@ -219,7 +221,7 @@ def static_solve(model: FEModel, activations: Mapping[str, float] | None = None,
     model.prescribed_from = state.x.copy()
     model.controls = target
     return StaticResult(counts["it"], res, energy, load_steps, counts["trials"], counts["cg"], f_ref,
-                        counts["factorizations"])
+                        counts["factorizations"], counts["kept"])
 
 
 def _negligible(step: np.ndarray, state: State) -> bool:
@@ -235,10 +237,16 @@ def _newton_trust_region(model: FEModel, state: State, ev: ForceEvaluation, ctl:
     ratio of the actual to the predicted energy change (an inverted element counts as a failure). The
     factorised preconditioner is kept over iterations while the steps are interior Newton steps for
     which the CG needed at most ``refresh_cg`` iterations (the factorisation is the dominant cost of an
-    iteration, with the element projections; a back-solve costs well under a hundredth of it).
+    iteration, with the element projections; a back-solve costs well under a hundredth of it). Near the
+    solution the tangent itself is kept too, after an interior step that cut the force by a factor 20
+    and then while each step cuts it by a factor 5 (chord steps: linear convergence at the rate of the
+    change of the tangent, one force evaluation an iteration); the stopping test is always on the force
+    at the new iterate.
     Returns (state, its evaluation with tangent, converged, residual N).
     """
     refresh_cg = 25
+    lag_ratio, refresh_ratio = 0.05, 0.2
+    kept = False
     radius: float | None = None
     res = float(np.linalg.norm(ev.force))
     res0 = max(res, 1e-300)
@@ -258,9 +266,9 @@ def _newton_trust_region(model: FEModel, state: State, ev: ForceEvaluation, ctl:
             counts["factorizations"] += 1
         counts["it"] += 1
         g = -ev.force
-        if radius is None:  # the modified-Newton step length
+        if radius is None:  # twice the modified-Newton step length (that step itself stays inside)
             y = Minv(g)
-            radius = float(np.sqrt(max(float(g @ y), 0.0)))
+            radius = 2.0 * float(np.sqrt(max(float(g @ y), 0.0)))
         for _trial in range(40):
             # inexact Newton: CG to a relative residual shrinking with the force (quadratic convergence
             # kept; CG iterations are cheap next to a tangent evaluation)
@@ -292,10 +300,20 @@ def _newton_trust_region(model: FEModel, state: State, ev: ForceEvaluation, ctl:
         else:
             raise ConvergenceError("static solve: no acceptable trial step in 40 tries")
         state = trial
-        try:  # the projected tangent only where the preconditioner will be refreshed
-            ev = model.evaluate(state, ctl, True, scale, psd=last_boundary or last_cg > refresh_cg)
-        except InvertedElementError as exc:  # pragma: no cover - the trial evaluation succeeded
-            raise ConvergenceError(f"static solve: {exc}") from exc
+        res_trial = float(np.linalg.norm(te.force))
+        # the tangent is kept (a chord step) after an interior step that cut the force by lag_ratio or
+        # more; a kept tangent that cut it by less than refresh_ratio is re-evaluated (the guard)
+        keep = (not last_boundary and last_cg <= refresh_cg
+                and res_trial < (refresh_ratio if kept else lag_ratio) * res)
+        if keep:
+            ev = replace(te, K=ev.K, K_fe=ev.K_fe, K_psd=None)
+            counts["kept"] = counts.get("kept", 0) + 1
+        else:
+            try:  # the projected tangent only where the preconditioner will be refreshed
+                ev = model.evaluate(state, ctl, True, scale, psd=last_boundary or last_cg > refresh_cg)
+            except InvertedElementError as exc:  # pragma: no cover - the trial evaluation succeeded
+                raise ConvergenceError(f"static solve: {exc}") from exc
+        kept = keep
         res = float(np.linalg.norm(ev.force))
         if _negligible(s, state):
             return state, ev, True, res
@@ -346,21 +364,164 @@ def _newton_line_search(model: FEModel, state: State, ev: ForceEvaluation, ctl: 
 
 def _system(model: FEModel, h: float, controls: Mapping[str, float]) -> tuple[sp.csr_matrix, np.ndarray, object]:
     ev = model.evaluate(model.state, controls, True)
-    assert ev.K is not None and ev.K_fe is not None
-    alpha, beta = model.rayleigh
     fg, Dv = model.velocity_forces(model.state)
-    if ev.K is ev.K_fe and Dv.nnz == 0 and ev.M is ev.M_fe and model._selection_only():
-        # common case (no moving bodies): A = (h beta + h^2) K + (1 + h alpha) M with M diagonal
-        K = ev.K
-        data = K.data * (h * beta + h * h)
-        data[_diagonal_positions(K)] += (1.0 + h * alpha) * ev.M.diagonal()
-        A = sp.csr_matrix((data, K.indices, K.indptr), shape=K.shape)
-    else:
-        D = alpha * ev.M_fe + beta * ev.K_fe + Dv
-        A = (ev.M + h * D + (h * h) * ev.K).tocsr()
+    A = _step_matrix(model, ev, ev.M, Dv, h)
     u = model.reduced_velocity(model.state)
     rhs = ev.M @ u + h * (ev.force + fg)
     return A, rhs, ev
+
+
+def _step_matrix(model: FEModel, ev: ForceEvaluation, M: sp.csr_matrix, Dv: sp.csr_matrix,
+                 h: float) -> sp.csr_matrix:
+    """``M + h (alpha M_fe + beta K_fe + Dv) + h^2 K`` (ndof, ndof) with the tangent of ``ev``."""
+    assert ev.K is not None and ev.K_fe is not None
+    alpha, beta = model.rayleigh
+    if ev.K is ev.K_fe and Dv.nnz == 0 and M is ev.M_fe and model._selection_only():
+        # common case (no moving bodies): A = (h beta + h^2) K + (1 + h alpha) M with M diagonal
+        K = ev.K
+        data = K.data * (h * beta + h * h)
+        data[_diagonal_positions(K)] += (1.0 + h * alpha) * M.diagonal()
+        return sp.csr_matrix((data, K.indices, K.indptr), shape=K.shape)
+    D = alpha * ev.M_fe + beta * ev.K_fe + Dv
+    return sp.csr_matrix(M + h * D + (h * h) * ev.K)
+
+
+def _fe_force(model: FEModel, ev: ForceEvaluation) -> np.ndarray:
+    """Reduced force (ndof,) N of the FE elements alone (elastic and continuum muscle stress)."""
+    assert ev.elastic is not None
+    if model._selection_only():
+        fd, _, ndof = model.layout()
+        out = np.zeros(ndof)
+        out[:len(fd)] = -ev.elastic.gradient[fd]
+        return out
+    return -np.asarray(ev.P.T @ ev.elastic.gradient).ravel()
+
+
+@dataclass
+class _LaggedMatrix:
+    """The factorised step matrix of :func:`implicit_step`, kept over steps."""
+
+    h: float
+    layout: object
+    A: sp.csr_matrix
+    solve: Callable[[np.ndarray], np.ndarray]
+
+
+_LAGGED: weakref.WeakKeyDictionary[FEModel, _LaggedMatrix] = weakref.WeakKeyDictionary()
+
+
+@dataclass
+class StepStats:
+    """Counters of :func:`implicit_step` over the steps taken (per model)."""
+
+    steps: int = 0
+    iterations: int = 0  #: corrections (each one force evaluation and one back-substitution)
+    refreshes: int = 0  #: tangent evaluations and factorisations of the step matrix
+
+
+_STATS: weakref.WeakKeyDictionary[FEModel, StepStats] = weakref.WeakKeyDictionary()
+
+
+def implicit_step_stats(model: FEModel) -> StepStats:
+    """The counters of :func:`implicit_step` on ``model`` (created at zero on first use)."""
+    return _STATS.setdefault(model, StepStats())
+
+
+def implicit_step(model: FEModel, h: float = 0.01, activations: Mapping[str, float] | None = None,
+                  newton: bool = False, tol: float = 1e-9, max_iter: int = 30, contraction: float = 0.5,
+                  anderson: int = 5) -> None:
+    """One fully implicit backward-Euler step of length h (s) with the joints; updates ``model.state``.
+
+    Solves for the reduced velocities u+ (ndof,) with q+ = q + h u+ (rotations by the exponential map)::
+
+        M (u+ - u) = h [f(q+) + f_g - alpha M_fe u+ - Dv u+] + beta [f_fe(q+) - f_fe(q)] + G^T lam
+
+    f the non-dissipative forces (elastic, muscles, loads) at the step's activations, f_fe the FE
+    elements' part of them, f_g the gyroscopic forces and Dv the bodies' and axial muscles' damping at
+    the start of the step, and the joints' rows as :func:`step` has them. The stiffness-proportional
+    Rayleigh term is taken on the secant of the FE forces over the step, ``beta K_fe u+`` to first
+    order, so that the step needs forces only. The equations are solved by chord iterations
+    ``A (u_{k+1} - u_k) = -R(u_k)`` from u_0 = 0 with ``A = M + h (alpha M_fe + beta K_fe + Dv) + h^2 K``
+    factorised once and kept over steps (the first correction is then the linearised step of
+    :func:`step`); the guard refactorises A at the current iterate whenever a correction shrinks by less
+    than ``contraction`` times the previous one, or A belongs to another h or dof layout. The step ends
+    when h max|u_{k+1} - u_k| <= tol (m). ``newton=True`` refactorises at every iterate (Newton's
+    method on the same equations, the reference the chord iterations converge to).
+    """
+    if not h > 0:
+        raise InputError(f"must be > 0, got {h}", "h")
+    ctl = model._checked_controls(activations)
+    state0 = model.state
+    stats = implicit_step_stats(model)
+    lagged = _LAGGED.get(model)
+    refresh = newton or lagged is None or lagged.h != h or lagged.layout is not model.layout()
+    alpha, beta = model.rayleigh
+    try:
+        ev = model.evaluate(state0, ctl, refresh)
+    except InvertedElementError as exc:
+        raise ConvergenceError(f"step at t = {state0.time:.4f} s: {exc}") from exc
+    M, Mfe = ev.M, ev.M_fe
+    u0 = model.reduced_velocity(state0)
+    fg, Dv = model.velocity_forces(state0)
+    ffe0 = _fe_force(model, ev)
+    rows = _constraint_rows(model, state0)
+    if rows is not None:
+        rows = (rows[0], -rows[1] / h, rows[2])
+    u = np.zeros_like(u0)
+    R = -(M @ u0) - h * (ev.force + fg)
+    prev = np.inf
+    dF: list[np.ndarray] = []  # Anderson history: differences of the corrections and of the images
+    dG: list[np.ndarray] = []
+    last: tuple[np.ndarray, np.ndarray] | None = None
+    for _ in range(max_iter):
+        if refresh:  # the step matrix at the current iterate
+            A = _step_matrix(model, ev, M, Dv, h)
+            lagged = _LaggedMatrix(h, model.layout(), A, factorize(A))
+            _LAGGED[model] = lagged
+            stats.refreshes += 1
+            dF.clear()
+            dG.clear()
+            last = None
+        assert lagged is not None
+        g, _ = solve_constrained(lagged.solve, lagged.A @ u - R, rows)  # the chord image of u
+        f = g - u
+        change = h * float(np.abs(f).max()) if len(u) else 0.0
+        stats.iterations += 1
+        if not np.isfinite(change):
+            raise ConvergenceError(f"step at t = {state0.time:.4f} s: non-finite velocities")
+        if change <= tol:
+            u = g
+            break
+        refresh = newton or change > contraction * prev
+        prev = change
+        if last is not None and not refresh:  # Anderson acceleration of the chord iterations
+            dF.append(f - last[0])
+            dG.append(g - last[1])
+            if len(dF) > anderson:
+                dF.pop(0)
+                dG.pop(0)
+        last = (f, g)
+        if dF and not refresh:
+            gamma = np.linalg.lstsq(np.column_stack(dF), f, rcond=None)[0]
+            u = g - np.column_stack(dG) @ gamma
+        else:
+            u = g
+        try:
+            ev = model.evaluate(model.displaced(state0, u, h), ctl, refresh)
+        except InvertedElementError as exc:
+            raise ConvergenceError(f"step at t = {state0.time:.4f} s: {exc}; reduce h") from exc
+        R = M @ (u - u0) - h * (ev.force + fg - alpha * (Mfe @ u) - Dv @ u) - beta * (_fe_force(model, ev) - ffe0)
+    else:
+        raise ConvergenceError(f"step at t = {state0.time:.4f} s: no convergence in {max_iter} iterations")
+    new = model.displaced(state0, u, h, set_velocity=True)
+    new.time = state0.time + h
+    try:
+        model.check_inversion(new)
+    except InvertedElementError as exc:
+        raise ConvergenceError(f"step at t = {state0.time:.4f} s: {exc}; reduce h") from exc
+    stats.steps += 1
+    model.state = new
+    model.controls = ctl
 
 
 _DIAG_CACHE: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -532,13 +693,18 @@ class Trajectory:
 
 
 def forward_simulate(model: FEModel, activations: Mapping[str, ActivationSpec], duration: float,
-                     h: float = 0.01, record_every: int = 1, tangent_interval: int = 1) -> Trajectory:
+                     h: float = 0.01, record_every: int = 1, tangent_interval: int = 1,
+                     method: str = "linearised") -> Trajectory:
     """Integrates ``duration`` s in steps of h with activations per control (constant, callable(t) or
     (times, values) piecewise linear; unnamed controls keep 0). Records the start and every
-    ``record_every``-th step; ``tangent_interval`` as in :func:`step`. On failure raises
-    ConvergenceError; the model keeps the last good state."""
+    ``record_every``-th step. ``method``: "linearised" (:func:`step`, with ``tangent_interval``),
+    "implicit" (:func:`implicit_step`, chord iterations on a kept step matrix) or "newton"
+    (:func:`implicit_step` with Newton's method). On failure raises ConvergenceError; the model keeps the
+    last good state."""
     if not (duration > 0 and h > 0):
         raise InputError("duration and h must be > 0", "duration")
+    if method not in ("linearised", "implicit", "newton"):
+        raise InputError(f"must be 'linearised', 'implicit' or 'newton', got {method!r}", "method")
     names = model.control_names
     for n in activations:
         if n not in names and n not in model.actuator_names:
@@ -564,7 +730,10 @@ def forward_simulate(model: FEModel, activations: Mapping[str, ActivationSpec], 
     for k in range(n_steps):
         t = model.state.time + h
         ctl = {n: min(max(_activation_at(spec, t, n), 0.0), 1.0) for n, spec in activations.items()}
-        step(model, h, ctl, tangent_interval)
+        if method == "linearised":
+            step(model, h, ctl, tangent_interval)
+        else:
+            implicit_step(model, h, ctl, newton=method == "newton")
         if (k + 1) % record_every == 0 or k == n_steps - 1:
             record(ctl)
     return Trajectory(np.array(times), np.array(nodes), np.array(bp), np.array(bR), np.array(mk),
