@@ -75,3 +75,36 @@ def test_closed_phase_needs_closures():
         closed_phase_formants(r.audio, r.fs, r.glottal_flow + 1e-4, start=0.15)  # a flow that never stops
     with pytest.raises(InputError):
         closed_phase_formants(r.audio, r.fs, r.glottal_flow[:-1])
+
+
+def test_whole_cycle_f1_excess_is_the_source_tract_interaction():
+    """The audio is the closed-glottis tract driven by the glottal flow; driven by the flow of the same glottis
+    into a short wide tube (almost no acoustic load, so no formant ripple in the flow), Burg finds the
+    tract's own F1, and the excess of the synthesized vowel's whole-cycle F1 is the interaction. It is about
+    twice as large for a slightly abducted glottis at a high lung pressure (Ishizaka & Flanagan's rest area
+    0.05 cm^2, 800 Pa) as for the default modal glottis (adducted, 500 Pa)."""
+    from workbench.acoustics.area import uniform_tube as tube
+    from workbench.acoustics.published import published_area_function
+
+    af = published_area_function("story2008", "i")
+    fs = 44100
+    f1 = lossy_resonances(af, 1, walls="yielding")[0]
+    lips = simulate(af, 0.5, walls="yielding", impulse=True, normalize=False).lips_flow_scaled
+    assert lips is not None
+
+    def burg_f1(flow: np.ndarray) -> float:
+        audio = np.convolve(np.diff(flow, prepend=0.0), lips)[: flow.size]
+        return float(measure_formants(audio, fs, start=0.25)[0])
+
+    abducted = TwoMassGlottis(ag01=0.05e-4, ag02=0.05e-4, ps=800.0)
+    own = simulate(af, 0.5, walls="yielding", glottis=abducted)
+    unloaded = simulate(tube(0.02, 30e-4, 4), 0.5, walls="yielding", glottis=abducted).glottal_flow
+    assert burg_f1(own.glottal_flow) == pytest.approx(measure_formants(own.audio, fs, start=0.25)[0], rel=0.01)
+    assert burg_f1(unloaded) == pytest.approx(f1, rel=0.03)
+    excess_abducted = burg_f1(own.glottal_flow) / f1 - 1
+    assert excess_abducted > 0.10
+    modal = simulate(af, 0.5, walls="yielding")
+    excess_modal = measure_formants(modal.audio, fs, start=0.25)[0] / f1 - 1
+    assert 0.0 < excess_modal < 0.6 * excess_abducted
+    # the modal glottis passes a peak flow of a few hundred cm^3/s, the abducted one about twice that
+    assert 2e-4 < modal.glottal_flow[fs // 4:].max() < 4.5e-4 < 6e-4 < own.glottal_flow[fs // 4:].max()

@@ -57,7 +57,9 @@ def test_agrees_with_praat_burg(case):
     af = uniform_tube() if case == "tube" else vowel_area_function(case)
     glottis = TwoMassGlottis(q=0.5, ps=600.0, ag01=0.0, ag02=0.0) if case == "tube" else None
     res = simulate(af, 0.5, glottis=glottis)
-    ours = measure_formants(res.audio, res.fs, start=0.25)[:3]
+    # like Praat, keeping every pole (by default poles wider than 1000 Hz are dropped, which Praat does not:
+    # for the built-in /a/ and /i/ it reports such a pole, 1700-2500 Hz wide, as F3 or F2)
+    ours = measure_formants(res.audio, res.fs, start=0.25, max_bandwidth=None)[:3]
     np.testing.assert_allclose(ours, _praat(res.audio, res.fs, 0.25), rtol=0.03)
 
 

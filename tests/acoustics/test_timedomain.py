@@ -77,7 +77,7 @@ def test_static_and_constant_frames_agree(walls):
     frames = AreaFunction(af.lengths, np.stack([af.areas, af.areas]), np.array([0.0, 1.0]))
     a = simulate(af, 0.1, normalize=False, walls=walls).audio
     b = simulate(frames, 0.1, normalize=False, walls=walls).audio
-    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(a).max())
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-11 * np.abs(a).max())  # round-off of the two paths
 
 
 def test_too_few_substeps_is_reported():

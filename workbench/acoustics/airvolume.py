@@ -37,6 +37,7 @@ from scipy.sparse.csgraph import connected_components
 from workbench.acoustics.airway import Airway
 from workbench.acoustics.tubemesh import TubeMesh, tet_volumes
 from workbench.errors import ConvergenceError, InputError, MissingDependencyError
+from workbench.geometry import SurfaceLocator, boundary_faces, triangulate_faces
 
 log = logging.getLogger(__name__)
 
@@ -624,26 +625,15 @@ def _gmsh_surfaces(gmsh, closed: ClosedAirway, h: float, angle_deg: float, remes
     return [load(v, f)]
 
 
-def boundary_faces(tets: np.ndarray) -> np.ndarray:
-    """Boundary triangles (k, 3) of a tet mesh (m, 4) with positive volumes, outward-oriented."""
-    local = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
-    faces = tets[:, local].reshape(-1, 3)
-    key = np.sort(faces, axis=1)
-    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    return faces[counts[inv] == 1]
-
-
 def _label_boundary(nodes: np.ndarray, tets: np.ndarray, closed: ClosedAirway) -> TubeMesh:
     """Boundary triangles of the tet mesh labelled by the closed surface: a face is on a cap when the
     cap is at least as near to its centroid as the wall is, and its normal agrees with the cap's."""
-    import trimesh
-
-    bf = boundary_faces(tets)
+    bf = triangulate_faces(boundary_faces({"tet4": tets})[0])
     q = nodes[bf]
     cen = q.mean(axis=1)
     nrm = np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0])
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
-    wall_mesh = trimesh.Trimesh(closed.vertices, closed.faces[closed.labels == WALL], process=False)
+    wall = SurfaceLocator(closed.vertices, closed.faces[closed.labels == WALL])
     edge = float(np.linalg.norm(q - np.roll(q, 1, axis=1), axis=2).max())
     lab = np.full(bf.shape[0], WALL)
     for cap in (GLOTTIS, MOUTH):
@@ -656,8 +646,8 @@ def _label_boundary(nodes: np.ndarray, tets: np.ndarray, closed: ClosedAirway) -
         near = np.nonzero(np.linalg.norm(cen - mid, axis=1) <= reach)[0]
         if near.size == 0:
             continue
-        _, d_cap, tri = trimesh.proximity.closest_point(trimesh.Trimesh(closed.vertices, cf, process=False), cen[near])
-        _, d_wall, _ = trimesh.proximity.closest_point(wall_mesh, cen[near])
+        _, d_cap, tri = SurfaceLocator(closed.vertices, cf).closest(cen[near])
+        _, d_wall, _ = wall.closest(cen[near])
         p = closed.vertices[cf[tri]]
         fn = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
         fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-30)

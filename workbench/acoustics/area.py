@@ -17,14 +17,13 @@ from __future__ import annotations
 
 import csv
 import io
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from workbench.errors import FormatError, InputError
+from workbench.outputs import atomic_path
 from workbench.units import CM, CM2
 
 #: Smallest area the solvers accept (m^2); closures are clipped to it.
@@ -273,12 +272,5 @@ def save_area_csv(area_function: AreaFunction, path: str | Path) -> None:
     """Writes the CSV atomically (temporary file + rename)."""
     path = Path(path)
     text = area_csv_text(area_function)
-    fd, tmp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent if str(path.parent) else ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")

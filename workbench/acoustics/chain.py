@@ -6,7 +6,7 @@ Variables are the scaled ones of the time-domain model: ``p`` = acoustic pressur
     i w u / A + c p' = -d(A) u + D(A) u'',     y p + c u' = 0,    y = i w A + rho c^2 S / Z_w,
 
 with d(A) = d0 A^-1.5 and D(A) = D0 A^-1.5 (both 0 for a lossless tube) and the yielding wall of specific
-impedance Z_w and perimeter S (:mod:`workbench.acoustics.walls`; y = i w A on rigid walls), so
+impedance Z_w and wall area S per unit length (:mod:`workbench.acoustics.walls`; y = i w A on rigid walls), so
 u'' = -k^2 u with k^2 = -(i w / A + d) / (D + c^2 / y) and forward-wave ratio p/u = i c k / y (= c k / (w A)
 on rigid walls). For the lossless tube this is the exact classical chain matrix, the reference for every
 tube model's lossless resonances.
@@ -20,7 +20,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from workbench.acoustics.area import MIN_AREA, AreaFunction
-from workbench.acoustics.walls import D0_LOSSY, DD0_LOSSY, WallImpedance, Walls, perimeter, tract_losses
+from workbench.acoustics.walls import D0_LOSSY, DD0_LOSSY, WallImpedance, Walls, tract_losses
 from workbench.errors import InputError
 
 Radiation = Literal["ideal", "inertance", "piston"]
@@ -66,7 +66,8 @@ def chain_matrix(area_function: AreaFunction, freqs: np.ndarray, *, c: float = C
     areas = np.maximum(area_function.static_areas(time), MIN_AREA)
     wall_term = 0.0 if wall is None else rho * c**2 / wall.impedance(f)  # (F,) times S gives y - i w A
     k_mat = np.broadcast_to(np.eye(2, dtype=complex), (f.size, 2, 2)).copy()
-    for length, a, s in zip(area_function.lengths, areas, perimeter(areas), strict=True):
+    wall_area = np.zeros_like(areas) if wall is None else wall.wall_area(areas)
+    for length, a, s in zip(area_function.lengths, areas, wall_area, strict=True):
         d = d0 * a**-1.5
         dd = dd0 * a**-1.5
         y = 1j * w * a + s * wall_term

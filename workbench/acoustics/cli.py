@@ -141,7 +141,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     from workbench.acoustics.timedomain import simulate, write_wav
 
     af = resolve_area(args.area, args.sections)
-    glottis = TwoMassGlottis(q=args.q, ps=args.ps)
+    glottis = TwoMassGlottis(q=args.q, ps=args.ps, ag01=args.rest_area * 1e-4, ag02=args.rest_area * 1e-4)
     simulate(af, 0.01, fs=args.fs, glottis=glottis)  # load the compiled kernel before timing
     t0 = time.perf_counter()
     res = simulate(af, args.duration, fs=args.fs, glottis=glottis, c=args.c, loss_scale=args.loss_scale,
@@ -161,7 +161,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
                           "seconds": elapsed,
                           "out": args.out, "closed_phase_formants": None if closed is None else closed.tolist()}))
         return 0
-    print(f"synthesized {args.duration:.2f} s at {res.fs} Hz ({res.substeps} solver steps per sample, {args.walls} "
+    print(f"synthesized {args.duration:.2f} s at {res.fs} Hz ({res.substeps:.2f} solver steps per sample, {args.walls} "
           f"walls) in {elapsed:.3f} s ({args.duration / elapsed:.0f}x real time); f0 = {res.f0:.0f} Hz")
     if args.out:
         print(f"wrote {args.out}")
@@ -313,7 +313,10 @@ def register(subparsers: Any) -> None:
     q.add_argument("--duration", type=float, default=0.5, help="seconds (default 0.5)")
     q.add_argument("--fs", type=int, default=44100)
     q.add_argument("--q", type=float, default=0.6, help="glottal tension factor (f0 about 185 q Hz)")
-    q.add_argument("--ps", type=float, default=800.0, help="lung pressure, Pa")
+    q.add_argument("--ps", type=float, default=500.0, help="lung pressure, Pa (default 500)")
+    q.add_argument("--rest-area", type=float, default=0.0,
+                   help="glottal rest area of each slit, cm^2 (default 0: adducted folds; 0.05 is Ishizaka & "
+                        "Flanagan's slightly abducted glottis)")
     q.add_argument("--loss-scale", type=float, default=1.0, help="factor on d0 and D0")
     q.add_argument("--radiation", choices=("ideal", "piston"), default="piston")
     _walls_option(q)

@@ -28,6 +28,7 @@ def run_demo(args: argparse.Namespace) -> int:
     )
     from workbench.acoustics.timedomain import simulate, write_wav
     from workbench.acoustics.vowels import PETERSON_BARNEY_MALE, vowel_area_function
+    from workbench.acoustics.walls import DEFAULT_WALLS
 
     out = Path(getattr(args, "out", None) or "acoustics_demo")
     out.mkdir(parents=True, exist_ok=True)
@@ -41,7 +42,7 @@ def run_demo(args: argparse.Namespace) -> int:
         fm = measure_formants(res.audio, res.fs, start=0.5 * duration)
         cp = closed_phase_formants(res.audio, res.fs, res.glottal_flow, delay=af.length / C_SOUND,
                                    start=0.5 * duration)
-        tf_peaks = lossy_resonances(af, 4)
+        tf_peaks = lossy_resonances(af, 4, walls=DEFAULT_WALLS)  # the walls of the synthesis
         pb = PETERSON_BARNEY_MALE[vowel]
         rows[f"/{vowel}/ synthesized audio (Burg)"] = list(fm[:3])
         rows[f"/{vowel}/ synthesized audio, closed phases (covariance LPC)"] = list(cp[:3])
@@ -62,7 +63,7 @@ def run_demo(args: argparse.Namespace) -> int:
         sel = fe <= 5000
         ax.plot(fe[sel], de[sel], color="C0", lw=1.5, label="LPC envelope")
         ft = np.linspace(20, 5000, 1000)
-        h = np.abs(transfer_function(af, ft)) * ft  # radiated ~ frequency x volume velocity
+        h = np.abs(transfer_function(af, ft, walls=DEFAULT_WALLS)) * ft  # radiated ~ frequency x volume velocity
         ax.plot(ft, 20 * np.log10(h / h.max()) - 5, "C2--", lw=1, label="transfer function (chain matrix)")
         for k, x in enumerate(fm[:4]):
             ax.axvline(x, color="C3", lw=1, ls=":")

@@ -20,8 +20,12 @@ from workbench.errors import InputError
 
 @dataclass(frozen=True)
 class TwoMassGlottis:
-    """Parameters (SI). Defaults: Ishizaka & Flanagan's values (0.125 / 0.025 g, 80000 / 8000 dyne/cm,
-    coupling 25000 dyne/cm, l = 1.4 cm, d = 0.25 / 0.05 cm, rest area 0.05 cm^2), 800 Pa lung pressure."""
+    """Parameters (SI). Defaults: Ishizaka & Flanagan's fold values (0.125 / 0.025 g, 80000 / 8000 dyne/cm,
+    coupling 25000 dyne/cm, l = 1.4 cm, d = 0.25 / 0.05 cm) in modal phonation: folds adducted at rest
+    (rest areas 0; Ishizaka & Flanagan's 0.05 cm^2 is a slightly abducted glottis) under a conversational
+    lung pressure of 500 Pa (5 cm H2O). The glottis then passes peak flows of about 300-400 cm^3/s into
+    adult male vowel tracts (700-800 cm^3/s with 0.05 cm^2 and 800 Pa), and its load on the tract, which
+    raises the F1 read from whole glottal cycles, is about half as strong (``docs/results/acoustics.md``)."""
 
     m1: float = 0.125e-3  #: kg
     m2: float = 0.025e-3  #: kg
@@ -38,10 +42,10 @@ class TwoMassGlottis:
     length: float = 1.4e-2  #: m, glottal length l
     d1: float = 0.25e-2  #: m, thickness of mass 1
     d2: float = 0.05e-2  #: m, thickness of mass 2
-    ag01: float = 0.05e-4  #: m^2, rest area of slit 1
-    ag02: float = 0.05e-4  #: m^2, rest area of slit 2
-    ps: float = 800.0  #: Pa, subglottal (lung) pressure
-    q: float = 0.6  #: tension factor (f0 scales about linearly with q; 0.6 gives about 110 Hz)
+    ag01: float = 0.0  #: m^2, rest area of slit 1
+    ag02: float = 0.0  #: m^2, rest area of slit 2
+    ps: float = 500.0  #: Pa, subglottal (lung) pressure
+    q: float = 0.6  #: tension factor (f0 scales about linearly with q; 0.6 gives about 100-110 Hz)
     mu: float = 1.86e-5  #: Pa s, air viscosity
     onset: float = 0.02  #: s, rise time of the lung pressure
 

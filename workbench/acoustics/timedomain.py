@@ -6,7 +6,7 @@ Scaled variables: ``u = A v / c`` (volume velocity / c, m^2) and ``p = rho' / rh
     d(u / A)/dt + c dp/dx = -d(A) u + D(A) d2u/dx2,     d(A p)/dt + c du/dx = -dA/dt,
 
 with resistive losses d(A) = d0 A^-1.5, D(A) = D0 A^-1.5 (times ``loss_scale``) and, with
-``walls="yielding"``, a source -S v_w / A on the right of the second equation: the walls (perimeter S)
+``walls="yielding"``, a source -S v_w / A on the right of the second equation: the walls (area S per length)
 move with the normal velocity v_w of a mass-spring-damper per unit area driven by the pressure
 (:mod:`workbench.acoustics.walls`; ``lossy`` is van den Doel & Ascher's rigid-wall model, d0 = 1.6 m/s,
 D0 = 0.002 m^3/s). u(0, t) = U_glottis(t) / c and at the lips either p = 0 (``radiation="ideal"``) or the
@@ -22,8 +22,10 @@ leapfrog). The local loss d(A) and the radiation load are implicit; the D(A) u''
 volume velocities is a stabilised explicit step while it is weak (dt D(A) A (1/h_l + 1/h_r) / delta <=
 ``EXPLICIT_LOSS_LIMIT``, true for the default losses) and otherwise part of one tridiagonal solve per
 step. The wall of each cell is advanced implicitly together with the cell's pressure (a scalar
-solve per cell) after the continuity update. The wave part is explicit: the step is the audio period divided by an integer ``substeps`` chosen
-from the largest eigenfrequency of the semi-discrete operator so that dt w_max <= 1.95. The glottal flow
+solve per cell) after the continuity update. The wave part is explicit: the step is chosen from the largest eigenfrequency of the semi-discrete
+operator so that dt w_max = 1.95, just inside the leapfrog's limit of 2 (the ratio of solver steps to audio
+samples, ``substeps``, need not be an integer: each audio sample is the mean of the lip flow over its
+1 / fs, the steps split at the sample boundaries). The glottal flow
 is coupled semi-implicitly (the first cell's pressure responds to the new flow within the step). Areas
 vary linearly between the frames of a time-varying area function (re-sampled every ``AREA_EVERY`` = 8
 audio samples, far above articulatory rates); section lengths are fixed. The radiated sound is
@@ -34,8 +36,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -50,6 +50,7 @@ from workbench.acoustics.chain import C_SOUND, RHO_AIR
 from workbench.acoustics.glottis import TwoMassGlottis
 from workbench.acoustics.walls import DEFAULT_WALLS, WallImpedance, Walls, tract_losses
 from workbench.errors import ConvergenceError, InputError
+from workbench.outputs import atomic_path
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +60,8 @@ AREA_EVERY = 8
 #: the D(A) coupling of neighbouring volume velocities is a stabilised explicit step while
 #: dt D(A) A (1/h_left + 1/h_right) / delta stays below this; above it a tridiagonal solve per step
 EXPLICIT_LOSS_LIMIT = 1.0
+#: dt * w_max of the default solver step (the leapfrog is stable below 2)
+STABILITY = 1.95
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy",
@@ -86,7 +89,7 @@ def _advance_area(n, p, u, a_now, a_next, inv_a, pk, dtc_h, ai, ai_prev, ratio_a
 
 
 @numba.njit(cache=True, error_model="numpy", fastmath={"nsz", "arcp", "contract", "afn", "reassoc"})
-def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation, gl, ps_env,
+def _kernel(n_audio, ds, dt, c, rho, h, frames, frame_times, d0, dd0, radiation, gl, ps_env,
             impulse, explicit, wall, audio, flow, x1_out):  # pragma: no cover - compiled
     n = h.size
     n_frames = frames.shape[0]
@@ -117,10 +120,10 @@ def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation
     ra_loc = np.ones(n)
     g_loc = np.zeros(n)
     wrk = np.zeros(n + 1)
-    # yielding walls (wall = [mass, resistance, stiffness], mass + resistance = 0: rigid): normal velocity
+    # yielding walls (wall = [mass, resistance, stiffness, S / A], mass + resistance = 0: rigid): normal velocity
     # and displacement per cell, and the per-cell coefficients of the implicit wall-pressure update
     wall_on = wall[0] + wall[1] > 0.0
-    w_m, w_r, w_k = wall[0], wall[1], wall[2]
+    w_m, w_r, w_k, w_s = wall[0], wall[1], wall[2], wall[3]  # w_s: S / A (0: circular perimeter)
     w_v = np.zeros(n)
     w_x = np.zeros(n)
     w_beta = np.zeros(n)
@@ -163,221 +166,238 @@ def _kernel(n_audio, sub, dt, c, rho, h, frames, frame_times, d0, dd0, radiation
     for i in range(1, n):
         ai_prev[i] = (h[i - 1] + h[i]) / (h[i - 1] / a_now[i - 1] + h[i] / a_now[i])
     ai_prev[n] = a_now[n - 1]
-    for k in range(n_audio):
-        acc = 0.0
-        for s in range(sub):
-            t_next = t + dt
-            # --- areas: updated every AREA_EVERY audio samples (at the first solver step)
-            moving = n_frames > 1 and s == 0 and k % AREA_EVERY == 0
-            if moving:
-                while frame < n_frames - 2 and t_next > frame_times[frame + 1]:
-                    frame += 1
-                ta = frame_times[frame]
-                tb = frame_times[frame + 1]
-                wgt = (t_next - ta) / (tb - ta)
-                if wgt < 0.0:
-                    wgt = 0.0
-                elif wgt > 1.0:
-                    wgt = 1.0
-                for j in range(n):
-                    a_next[j] = (1.0 - wgt) * frames[frame, j] + wgt * frames[frame + 1, j]
-            if moving or step == 0:
-                ai[0] = a_next[0]
-                for i in range(1, n):
-                    ai[i] = (h[i - 1] + h[i]) / (h[i - 1] / a_next[i - 1] + h[i] / a_next[i])
-                ai[n] = a_next[n - 1]
-            # --- glottis: flow from the current state and the tract input pressure
-            if impulse:
+    k = 0
+    acc = 0.0  # integral of u_lips over the current audio sample so far, in samples
+    frac = 0.0  # part of the current audio sample covered by the steps so far
+    first = True  # the step is the first of audio sample k
+    while k < n_audio:
+        t_next = t + dt
+        # --- areas: updated every AREA_EVERY audio samples (at the first solver step)
+        moving = n_frames > 1 and first and k % AREA_EVERY == 0
+        if moving:
+            while frame < n_frames - 2 and t_next > frame_times[frame + 1]:
+                frame += 1
+            ta = frame_times[frame]
+            tb = frame_times[frame + 1]
+            wgt = (t_next - ta) / (tb - ta)
+            if wgt < 0.0:
+                wgt = 0.0
+            elif wgt > 1.0:
+                wgt = 1.0
+            for j in range(n):
+                a_next[j] = (1.0 - wgt) * frames[frame, j] + wgt * frames[frame + 1, j]
+        if moving or step == 0:
+            ai[0] = a_next[0]
+            for i in range(1, n):
+                ai[i] = (h[i - 1] + h[i]) / (h[i - 1] / a_next[i - 1] + h[i] / a_next[i])
+            ai[n] = a_next[n - 1]
+        # --- glottis: flow from the current state and the tract input pressure
+        if impulse:
+            ug = 0.0
+            if step == 0:
+                ug = 1.0 / dt
+        else:
+            ps = ps_env[k]
+            pin = rc2 * p[0]
+            a1 = ag01 + two_lg * x1
+            a2 = ag02 + two_lg * x2
+            if a1 > 1e-12 and a2 > 1e-12:
+                i1 = 1.0 / a1
+                i2 = 1.0 / a2
+                i1s = i1 * i1
+                i2s = i2 * i2
+                ratio = a2 * inv_s
+                if ratio > 1.0:
+                    ratio = 1.0
+                qa = half_rho * (0.37 * i1s + (1.0 - 2.0 * ratio * (1.0 - ratio)) * i2s)
+                v1c = visc1 * i1s * i1
+                v2c = visc2 * i2s * i2
+                # semi-implicit coupling: the first cell's pressure responds to the new flow
+                # p0' = p0 - dt c (u1 - U / c) / (h0 A0)  ->  pin' = pin_star + kap U
+                pin_star = rc2 * (p[0] - kap_geo * u[1])
+                qb = v1c + v2c + kap
+                dpg = ps - pin_star
+                sgn = 1.0
+                if dpg < 0.0:
+                    sgn = -1.0
+                    dpg = -dpg
+                ug = sgn * (2.0 * dpg) / (qb + math.sqrt(qb * qb + 4.0 * qa * dpg))
+                pin = pin_star + kap * ug
+                bern = half_rho * ug * ug
+                p11 = ps - 1.37 * bern * i1s
+                p12 = p11 - v1c * ug
+                p21 = p12 - bern * (i2s - i1s)
+                p22 = p21 - v2c * ug
+                pm1 = 0.5 * (p11 + p12)
+                pm2 = 0.5 * (p21 + p22)
+            elif a1 <= 1e-12:
                 ug = 0.0
-                if step == 0:
-                    ug = 1.0 / dt
+                pm1 = ps
+                pm2 = pin
             else:
-                ps = ps_env[k]
-                pin = rc2 * p[0]
-                a1 = ag01 + two_lg * x1
-                a2 = ag02 + two_lg * x2
-                if a1 > 1e-12 and a2 > 1e-12:
-                    i1 = 1.0 / a1
-                    i2 = 1.0 / a2
-                    i1s = i1 * i1
-                    i2s = i2 * i2
-                    ratio = a2 * inv_s
-                    if ratio > 1.0:
-                        ratio = 1.0
-                    qa = half_rho * (0.37 * i1s + (1.0 - 2.0 * ratio * (1.0 - ratio)) * i2s)
-                    v1c = visc1 * i1s * i1
-                    v2c = visc2 * i2s * i2
-                    # semi-implicit coupling: the first cell's pressure responds to the new flow
-                    # p0' = p0 - dt c (u1 - U / c) / (h0 A0)  ->  pin' = pin_star + kap U
-                    pin_star = rc2 * (p[0] - kap_geo * u[1])
-                    qb = v1c + v2c + kap
-                    dpg = ps - pin_star
-                    sgn = 1.0
-                    if dpg < 0.0:
-                        sgn = -1.0
-                        dpg = -dpg
-                    ug = sgn * (2.0 * dpg) / (qb + math.sqrt(qb * qb + 4.0 * qa * dpg))
-                    pin = pin_star + kap * ug
-                    bern = half_rho * ug * ug
-                    p11 = ps - 1.37 * bern * i1s
-                    p12 = p11 - v1c * ug
-                    p21 = p12 - bern * (i2s - i1s)
-                    p22 = p21 - v2c * ug
-                    pm1 = 0.5 * (p11 + p12)
-                    pm2 = 0.5 * (p21 + p22)
-                elif a1 <= 1e-12:
-                    ug = 0.0
-                    pm1 = ps
-                    pm2 = pin
+                ug = 0.0
+                pm1 = ps
+                pm2 = ps
+            # spring forces with contact
+            f1 = pm1 * lg * dg1
+            f2 = pm2 * lg * dg2
+            s1 = k1 * x1 * (1.0 + eta_k * x1 * x1)
+            s2 = k2 * x2 * (1.0 + eta_k * x2 * x2)
+            r1 = r1o
+            r2 = r2o
+            pen1 = x1 + rest1
+            pen2 = x2 + rest2
+            if pen1 < 0.0:
+                s1 += hc1 * pen1 * (1.0 + eta_h * pen1 * pen1)
+                r1 = r1c
+            if pen2 < 0.0:
+                s2 += hc2 * pen2 * (1.0 + eta_h * pen2 * pen2)
+                r2 = r2c
+            acc1 = (f1 - r1 * v1 - s1 - kc * (x1 - x2)) * inv_m1
+            acc2 = (f2 - r2 * v2 - s2 - kc * (x2 - x1)) * inv_m2
+            v1 += dt * acc1
+            v2 += dt * acc2
+            x1 += dt * v1
+            x2 += dt * v2
+            ug = ug * inv_c
+        u[0] = ug
+        # --- momentum: implicit losses, tridiagonal in u_1..u_n
+        if moving or step == 0:
+            for i in range(1, n + 1):
+                a = ai[i]
+                ra = 1.0 / math.sqrt(a)  # A^-1.5 * A
+                dd = dd0 * ra * dt / delta[i]
+                diag = 1.0 + dt * d0 * ra
+                cl = dd / h[i - 1]
+                lo[i - 1] = -cl
+                if i < n:
+                    cr = dd / h[i]
+                    up[i - 1] = -cr
+                    diag += cr + cl
+                    gcoef[i - 1] = dt * c * a / delta[i]
                 else:
-                    ug = 0.0
-                    pm1 = ps
-                    pm2 = ps
-                # spring forces with contact
-                f1 = pm1 * lg * dg1
-                f2 = pm2 * lg * dg2
-                s1 = k1 * x1 * (1.0 + eta_k * x1 * x1)
-                s2 = k2 * x2 * (1.0 + eta_k * x2 * x2)
-                r1 = r1o
-                r2 = r2o
-                pen1 = x1 + rest1
-                pen2 = x2 + rest2
-                if pen1 < 0.0:
-                    s1 += hc1 * pen1 * (1.0 + eta_h * pen1 * pen1)
-                    r1 = r1c
-                if pen2 < 0.0:
-                    s2 += hc2 * pen2 * (1.0 + eta_h * pen2 * pen2)
-                    r2 = r2c
-                acc1 = (f1 - r1 * v1 - s1 - kc * (x1 - x2)) * inv_m1
-                acc2 = (f2 - r2 * v2 - s2 - kc * (x2 - x1)) * inv_m2
-                v1 += dt * acc1
-                v2 += dt * acc2
-                x1 += dt * v1
-                x2 += dt * v2
-                ug = ug * inv_c
-            u[0] = ug
-            # --- momentum: implicit losses, tridiagonal in u_1..u_n
-            if moving or step == 0:
-                for i in range(1, n + 1):
-                    a = ai[i]
-                    ra = 1.0 / math.sqrt(a)  # A^-1.5 * A
-                    dd = dd0 * ra * dt / delta[i]
-                    diag = 1.0 + dt * d0 * ra
-                    cl = dd / h[i - 1]
-                    lo[i - 1] = -cl
-                    if i < n:
-                        cr = dd / h[i]
-                        up[i - 1] = -cr
-                        diag += cr + cl
-                        gcoef[i - 1] = dt * c * a / delta[i]
-                    else:
-                        up[i - 1] = 0.0
-                        diag += cl
-                        gcoef[n - 1] = dt * c * a / delta[n]
-                        if radiation == 1:
-                            al = a_next[n - 1]
-                            rs = 128.0 / (9.0 * math.pi * math.pi) / al
-                            ls = 8.0 * math.sqrt(al / math.pi) / (3.0 * math.pi) / (c * al)
-                            g = rs / (1.0 + rs * dt / ls)
-                            diag += gcoef[n - 1] * g
-                    di[i - 1] = diag
-                    ratio_a[i - 1] = a / ai_prev[i]
-                rg = 0.0
-                if radiation == 1:
-                    rg = gcoef[n - 1] * g
-                for r in range(n):
-                    coupling = -lo[r] - up[r]
-                    local = di[r] - coupling  # 1 + local loss (+ radiation at the lips)
-                    inv_loc[r] = 1.0 / local
-                    inv_dif[r] = 1.0 / (1.0 + coupling)
-                    ra_loc[r] = ratio_a[r] * inv_loc[r]
-                    g_loc[r] = gcoef[r] * inv_loc[r]
-                if wall_on:
-                    for j in range(n):
-                        w_beta[j] = dt * 2.0 * math.sqrt(math.pi * a_next[j]) / a_next[j]
-                        den = 1.0 / (w_m + dt * w_r + dt * dt * w_k + dt * rc2 * w_beta[j])
-                        w_cv[j] = w_m * den
-                        w_cp[j] = dt * rc2 * den
-                        w_cx[j] = dt * w_k * den
-                if not explicit:  # Thomas factorisation for the tridiagonal solve
-                    cp[0] = up[0] / di[0]
-                    inv[0] = 1.0 / di[0]
-                    for r in range(1, n):
-                        mden = di[r] - lo[r] * cp[r - 1]
-                        inv[r] = 1.0 / mden
-                        cp[r] = up[r] * inv[r]
-            if explicit:
-                # weak loss coupling: the wave step with the local loss implicit (no solve), then the
-                # D(A) u'' coupling as one stabilised explicit diffusion step, then continuity; separate
-                # loops without branches so that they vectorise
-                for i in range(1, n):
-                    wrk[i] = u[i] * ra_loc[i - 1] - g_loc[i - 1] * (p[i] - p[i - 1])
-                wrk[n] = u[n] * ra_loc[n - 1] + (gcoef[n - 1] * p[n - 1] + rg * w_ind) * inv_loc[n - 1]
-                wrk[0] = u[0]
-                for i in range(1, n):
-                    u[i] = wrk[i] + (lo[i - 1] * (wrk[i] - wrk[i - 1]) + up[i - 1] * (wrk[i] - wrk[i + 1])) * inv_dif[i - 1]
-                u[n] = wrk[n] + lo[n - 1] * (wrk[n] - wrk[n - 1]) * inv_dif[n - 1]
-                if not moving and wall_on:  # continuity and walls in one pass
-                    for j in range(n):
-                        pj = p[j] - pk[j] * (u[j + 1] - u[j])
-                        vn = w_cv[j] * w_v[j] + w_cp[j] * pj - w_cx[j] * w_x[j]
-                        p[j] = pj - w_beta[j] * vn
-                        w_x[j] += dt * vn
-                        w_v[j] = vn
-                elif not moving:
-                    for j in range(n):
-                        p[j] -= pk[j] * (u[j + 1] - u[j])
-                else:
-                    inv_s, kap_geo, kap = _advance_area(n, p, u, a_now, a_next, inv_a, pk, dtc_h, ai, ai_prev,
-                                                        ratio_a, ra_loc, inv_loc, dt * c / h[0], rc2 * inv_c)
-            else:
-                # right-hand sides fused with the forward sweep (stored factorisation); u_0 is known
-                rr = u[1] * ratio_a[0] - gcoef[0] * (p[1] - p[0]) if n > 1 else 0.0
-                if n > 1:
-                    dp[0] = (rr - lo[0] * u[0]) * inv[0]
-                    for r in range(1, n - 1):
-                        rr = u[r + 1] * ratio_a[r] - gcoef[r] * (p[r + 1] - p[r])
-                        dp[r] = (rr - lo[r] * dp[r - 1]) * inv[r]
-                rr = u[n] * ratio_a[n - 1] + gcoef[n - 1] * p[n - 1]
-                if radiation == 1:
-                    rr += gcoef[n - 1] * g * w_ind
-                if n > 1:
-                    dp[n - 1] = (rr - lo[n - 1] * dp[n - 2]) * inv[n - 1]
-                else:
-                    dp[0] = (rr - lo[0] * u[0]) * inv[0]
-                u[n] = dp[n - 1]
-                if moving:
-                    for r in range(n - 2, -1, -1):
-                        u[r + 1] = dp[r] - cp[r] * u[r + 2]
-                    inv_s, kap_geo, kap = _advance_area(n, p, u, a_now, a_next, inv_a, pk, dtc_h, ai, ai_prev,
-                                                        ratio_a, ra_loc, inv_loc, dt * c / h[0], rc2 * inv_c)
-                else:
-                    # back substitution fused with the continuity update of the cell above
-                    for r in range(n - 2, -1, -1):
-                        u[r + 1] = dp[r] - cp[r] * u[r + 2]
-                        p[r + 1] -= dtc_h[r + 1] * (u[r + 2] - u[r + 1]) * inv_a[r + 1]
-                    p[0] -= dtc_h[0] * (u[1] - u[0]) * inv_a[0]
-            if wall_on and (moving or not explicit):
-                # walls driven by the new pressure, implicitly: M dv/dt = rho c^2 p - R v - K x and the
-                # air loses dt S v / A of p (A dp/dt + c du/dx = -S v)
+                    up[i - 1] = 0.0
+                    diag += cl
+                    gcoef[n - 1] = dt * c * a / delta[n]
+                    if radiation == 1:
+                        al = a_next[n - 1]
+                        rs = 128.0 / (9.0 * math.pi * math.pi) / al
+                        ls = 8.0 * math.sqrt(al / math.pi) / (3.0 * math.pi) / (c * al)
+                        g = rs / (1.0 + rs * dt / ls)
+                        diag += gcoef[n - 1] * g
+                di[i - 1] = diag
+                ratio_a[i - 1] = a / ai_prev[i]
+            rg = 0.0
+            if radiation == 1:
+                rg = gcoef[n - 1] * g
+            for r in range(n):
+                coupling = -lo[r] - up[r]
+                local = di[r] - coupling  # 1 + local loss (+ radiation at the lips)
+                inv_loc[r] = 1.0 / local
+                inv_dif[r] = 1.0 / (1.0 + coupling)
+                ra_loc[r] = ratio_a[r] * inv_loc[r]
+                g_loc[r] = gcoef[r] * inv_loc[r]
+            if wall_on:
                 for j in range(n):
-                    vn = w_cv[j] * w_v[j] + w_cp[j] * p[j] - w_cx[j] * w_x[j]
-                    p[j] -= w_beta[j] * vn
+                    w_beta[j] = dt * (w_s if w_s > 0.0 else 2.0 * math.sqrt(math.pi * a_next[j]) / a_next[j])
+                    den = 1.0 / (w_m + dt * w_r + dt * dt * w_k + dt * rc2 * w_beta[j])
+                    w_cv[j] = w_m * den
+                    w_cp[j] = dt * rc2 * den
+                    w_cx[j] = dt * w_k * den
+            if not explicit:  # Thomas factorisation for the tridiagonal solve
+                cp[0] = up[0] / di[0]
+                inv[0] = 1.0 / di[0]
+                for r in range(1, n):
+                    mden = di[r] - lo[r] * cp[r - 1]
+                    inv[r] = 1.0 / mden
+                    cp[r] = up[r] * inv[r]
+        if explicit:
+            # weak loss coupling: the wave step with the local loss implicit (no solve), then the
+            # D(A) u'' coupling as one stabilised explicit diffusion step, then continuity; separate
+            # loops without branches so that they vectorise
+            for i in range(1, n):
+                wrk[i] = u[i] * ra_loc[i - 1] - g_loc[i - 1] * (p[i] - p[i - 1])
+            wrk[n] = u[n] * ra_loc[n - 1] + (gcoef[n - 1] * p[n - 1] + rg * w_ind) * inv_loc[n - 1]
+            wrk[0] = u[0]
+            for i in range(1, n):
+                u[i] = wrk[i] + (lo[i - 1] * (wrk[i] - wrk[i - 1]) + up[i - 1] * (wrk[i] - wrk[i + 1])) * inv_dif[i - 1]
+            u[n] = wrk[n] + lo[n - 1] * (wrk[n] - wrk[n - 1]) * inv_dif[n - 1]
+            if not moving and wall_on:  # continuity and walls in one pass
+                for j in range(n):
+                    pj = p[j] - pk[j] * (u[j + 1] - u[j])
+                    vn = w_cv[j] * w_v[j] + w_cp[j] * pj - w_cx[j] * w_x[j]
+                    p[j] = pj - w_beta[j] * vn
                     w_x[j] += dt * vn
                     w_v[j] = vn
+            elif not moving:
+                for j in range(n):
+                    p[j] -= pk[j] * (u[j + 1] - u[j])
+            else:
+                inv_s, kap_geo, kap = _advance_area(n, p, u, a_now, a_next, inv_a, pk, dtc_h, ai, ai_prev,
+                                                    ratio_a, ra_loc, inv_loc, dt * c / h[0], rc2 * inv_c)
+        else:
+            # right-hand sides fused with the forward sweep (stored factorisation); u_0 is known
+            rr = u[1] * ratio_a[0] - gcoef[0] * (p[1] - p[0]) if n > 1 else 0.0
+            if n > 1:
+                dp[0] = (rr - lo[0] * u[0]) * inv[0]
+                for r in range(1, n - 1):
+                    rr = u[r + 1] * ratio_a[r] - gcoef[r] * (p[r + 1] - p[r])
+                    dp[r] = (rr - lo[r] * dp[r - 1]) * inv[r]
+            rr = u[n] * ratio_a[n - 1] + gcoef[n - 1] * p[n - 1]
             if radiation == 1:
-                prad = g * (u[n] - w_ind)
-                w_ind += dt * prad / ls
-            acc += u[n]
-            t = t_next
-            step += 1
-        acc /= sub
+                rr += gcoef[n - 1] * g * w_ind
+            if n > 1:
+                dp[n - 1] = (rr - lo[n - 1] * dp[n - 2]) * inv[n - 1]
+            else:
+                dp[0] = (rr - lo[0] * u[0]) * inv[0]
+            u[n] = dp[n - 1]
+            if moving:
+                for r in range(n - 2, -1, -1):
+                    u[r + 1] = dp[r] - cp[r] * u[r + 2]
+                inv_s, kap_geo, kap = _advance_area(n, p, u, a_now, a_next, inv_a, pk, dtc_h, ai, ai_prev,
+                                                    ratio_a, ra_loc, inv_loc, dt * c / h[0], rc2 * inv_c)
+            else:
+                # back substitution fused with the continuity update of the cell above
+                for r in range(n - 2, -1, -1):
+                    u[r + 1] = dp[r] - cp[r] * u[r + 2]
+                    p[r + 1] -= dtc_h[r + 1] * (u[r + 2] - u[r + 1]) * inv_a[r + 1]
+                p[0] -= dtc_h[0] * (u[1] - u[0]) * inv_a[0]
+        if wall_on and (moving or not explicit):
+            # walls driven by the new pressure, implicitly: M dv/dt = rho c^2 p - R v - K x and the
+            # air loses dt S v / A of p (A dp/dt + c du/dx = -S v)
+            for j in range(n):
+                vn = w_cv[j] * w_v[j] + w_cp[j] * p[j] - w_cx[j] * w_x[j]
+                p[j] -= w_beta[j] * vn
+                w_x[j] += dt * vn
+                w_v[j] = vn
+        if radiation == 1:
+            prad = g * (u[n] - w_ind)
+            w_ind += dt * prad / ls
+        # output: the mean of u_lips over each audio sample (a boxcar over 1 / fs), the steps split
+        # at the sample boundaries (a step of ds <= 1 samples crosses at most one)
+        t = t_next
+        step += 1
+        if frac + ds < 1.0 - 1e-9:
+            acc += ds * u[n]
+            frac += ds
+            first = False
+            continue
+        rest = 1.0 - frac
+        if rest < 0.0:
+            rest = 0.0
+        acc += rest * u[n]
         audio[k] = acc - acc_prev
         acc_prev = acc
         flow[k] = u[0] * c
         x1_out[k] = x1
         if not math.isfinite(acc):
             return False
+        k += 1
+        frac = ds - rest
+        if frac < 1e-9:
+            frac = 0.0
+        acc = frac * u[n]
+        first = True
     return True
 
 
@@ -391,7 +411,7 @@ class TimeDomainResult:
     glottal_flow: (n,) float, m^3/s.
     lips_flow_scaled: unused for glottis runs; for impulse runs (n,) float, u_lips in m^2 per unit glottal
         impulse (integral of u_0 dt = 1 m^2 s).
-    substeps: solver steps per audio sample.
+    substeps: solver steps per audio sample (:func:`steps_per_sample` unless given; may be fractional).
     f0: float, Hz, fundamental of the glottal flow (0 when undetermined).
     """
 
@@ -399,7 +419,7 @@ class TimeDomainResult:
     fs: int
     glottal_flow: np.ndarray
     lips_flow_scaled: np.ndarray | None
-    substeps: int
+    substeps: float
     f0: float
 
 
@@ -446,11 +466,17 @@ def _losses_explicit(lengths: np.ndarray, frames: np.ndarray, dt: float, d0: flo
     return bool(np.max(number) <= EXPLICIT_LOSS_LIMIT)
 
 
-def choose_substeps(area_function: AreaFunction, fs: float, c: float = C_SOUND) -> int:
-    """Solver steps per audio sample so that dt * w_max <= 1.95 over all frames."""
+def steps_per_sample(area_function: AreaFunction, fs: float, c: float = C_SOUND) -> float:
+    """Solver steps per audio sample (>= 1, not necessarily an integer) so that dt * w_max = 1.95 over all
+    frames: just inside the leapfrog's stability limit dt * w_max < 2, where its dispersion is smallest."""
     frames = np.atleast_2d(area_function.areas)
-    w = max(_omega_max(area_function.lengths, f, c) for f in frames)
-    return max(1, int(math.ceil(w / (1.95 * fs))))
+    w = max(_omega_max(area_function.lengths, np.maximum(f, MIN_AREA), c) for f in frames)
+    return max(1.0, w / (STABILITY * fs))
+
+
+def choose_substeps(area_function: AreaFunction, fs: float, c: float = C_SOUND) -> int:
+    """The smallest integer number of solver steps per audio sample with dt * w_max <= 1.95."""
+    return int(math.ceil(steps_per_sample(area_function, fs, c) - 1e-12))
 
 
 def _estimate_f0(flow: np.ndarray, fs: int) -> float:
@@ -471,7 +497,7 @@ def simulate(area_function: AreaFunction, duration: float = 0.5, *, fs: int = FS
              glottis: TwoMassGlottis | None = None, c: float = C_SOUND, rho: float = RHO_AIR,
              walls: Walls = DEFAULT_WALLS, wall: WallImpedance | None = None,
              d0: float | None = None, dd0: float | None = None, loss_scale: float = 1.0,
-             radiation: Literal["ideal", "piston"] = "piston", substeps: int | None = None,
+             radiation: Literal["ideal", "piston"] = "piston", substeps: float | None = None,
              impulse: bool = False, normalize: bool = True) -> TimeDomainResult:
     """Runs the time-domain model for ``duration`` s at audio rate ``fs``.
 
@@ -493,9 +519,9 @@ def simulate(area_function: AreaFunction, duration: float = 0.5, *, fs: int = FS
     if radiation not in ("ideal", "piston"):
         raise InputError(f"unknown radiation {radiation!r}; use ideal or piston", "radiation")
     glottis = glottis or TwoMassGlottis()
-    sub = substeps or choose_substeps(area_function, fs, c)
-    if sub < 1:
+    if substeps is not None and (not np.isfinite(substeps) or substeps < 1):
         raise InputError("must be >= 1", "substeps")
+    sub = float(substeps) if substeps is not None else steps_per_sample(area_function, fs, c)
     dt = 1.0 / (fs * sub)
     n_audio = int(round(duration * fs))
     frames = np.ascontiguousarray(np.maximum(np.atleast_2d(area_function.areas), MIN_AREA))
@@ -505,12 +531,13 @@ def simulate(area_function: AreaFunction, duration: float = 0.5, *, fs: int = FS
     t_audio = np.arange(n_audio) / fs
     ps_env = glottis.ps * np.clip(t_audio / glottis.onset, 0.0, 1.0) if glottis.onset > 0 else np.full(n_audio, glottis.ps)
     gl = np.concatenate([glottis.packed(), [glottis.ag01, glottis.ag02, glottis.mu]])
-    wall_par = (np.zeros(3) if model.wall is None
-                else np.array([model.wall.mass, model.wall.resistance, model.wall.stiffness], dtype=float))
+    wall_par = (np.zeros(4) if model.wall is None
+                else np.array([model.wall.mass, model.wall.resistance, model.wall.stiffness,
+                               model.wall.area_ratio or 0.0], dtype=float))
     audio = np.zeros(n_audio)
     flow = np.zeros(n_audio)
     x1 = np.zeros(n_audio)
-    ok = _kernel(n_audio, sub, dt, c, rho, np.ascontiguousarray(area_function.lengths), frames,
+    ok = _kernel(n_audio, 1.0 / sub, dt, c, rho, np.ascontiguousarray(area_function.lengths), frames,
                  np.ascontiguousarray(times, dtype=float), d0 * loss_scale, dd0 * loss_scale,
                  1 if radiation == "piston" else 0, gl, ps_env, bool(impulse),
                  _losses_explicit(area_function.lengths, frames, dt, d0 * loss_scale, dd0 * loss_scale),
@@ -567,12 +594,5 @@ def write_wav(path: str | Path, audio: np.ndarray, fs: int) -> None:
     if x.size == 0 or not np.all(np.isfinite(x)):
         raise InputError("audio must be non-empty and finite", "audio")
     pcm = (np.clip(x, -1.0, 1.0) * 32767).astype(np.int16)
-    fd, tmp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent if str(path.parent) else ".")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         wavfile.write(tmp, int(fs), pcm)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

@@ -13,14 +13,15 @@ from typing import Any
 
 import numpy as np
 
-from workbench.acoustics.walls import WALL_MODELS
+from workbench.acoustics.walls import WALL_MODELS, WallImpedance
 from workbench.errors import InputError
 
 
 def published_comparison(set_name: str = "story2008", vowels: Sequence[str] | None = None, *,
                          walls: Sequence[str] = WALL_MODELS, synth_walls: str = "yielding", duration: float = 0.5,
                          max_formant: float = 5000.0) -> list[dict[str, Any]]:
-    """One dict per vowel: ``vowel``, ``length_cm``, ``published`` (3,) Hz, ``resonances`` {walls: (3,) Hz},
+    """One dict per vowel: ``vowel``, ``length_cm``, ``published`` (3,) Hz, ``resonances`` {walls: (3,) Hz}
+    (and ``yielding_perimeter``: the yielding walls with the circular-perimeter wall area),
     ``audio_burg`` (3,) Hz and ``audio_closed_phase`` (3,) Hz (None when the glottis hardly closes) of the
     audio synthesized with ``synth_walls``, and the relative errors (%) against ``published``."""
     from workbench.acoustics.chain import lossy_resonances
@@ -37,6 +38,8 @@ def published_comparison(set_name: str = "story2008", vowels: Sequence[str] | No
         af = pv.area_function()
         ref = np.asarray(pv.formants_hz)
         res = {w: lossy_resonances(af, 3, walls=w) for w in walls}  # type: ignore[arg-type]
+        if "yielding" in walls:  # the same walls on the perimeter of circular sections
+            res["yielding_perimeter"] = lossy_resonances(af, 3, walls="yielding", wall=WallImpedance(area_ratio=None))
         run = simulate(af, duration, walls=synth_walls)  # type: ignore[arg-type]
         burg = measure_formants(run.audio, run.fs, n_formants=4, max_formant=max_formant, start=0.5 * duration)[:3]
         try:

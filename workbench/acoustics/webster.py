@@ -14,7 +14,8 @@ driven by the pressure -rho lambda Phi through the specific impedance per unit a
 
     lambda^2 A Phi / (c^2 Sigma^2) = (A Phi')' + lambda S Xi,   (M_w lambda^2 + R_w lambda + K_w) Xi = -rho lambda Phi,
 
-with S = 2 pi R the perimeter (the same as the chain matrix and the time-domain model). P1 finite
+with S the wall area per unit length of the wall model (``WallImpedance.wall_area``; the same as the chain
+matrix and the time-domain model). P1 finite
 elements on a fine subdivision of the sections give K + lambda C + lambda^2 M (+ the wall); without
 dissipation or walls it is the symmetric problem K Phi = w^2 M Phi (sparse shift-invert); otherwise Phi
 (and Xi, which is proportional to Phi node by node) is expanded on the lowest lossless modes and the small
@@ -55,7 +56,7 @@ class WebsterResult:
 
 
 def _matrices(af: AreaFunction, c: float, elements_per_m: float, curvature: bool, alpha: float,
-              glottis: str, time: float | None, lips: str = "open"):
+              glottis: str, time: float | None, lips: str = "open", wall: WallImpedance | None = None):
     areas = np.maximum(af.static_areas(time), MIN_AREA)
     m_sec = np.maximum(2, np.ceil(af.lengths * elements_per_m).astype(int))
     h = np.repeat(af.lengths / m_sec, m_sec)  # element lengths
@@ -76,7 +77,8 @@ def _matrices(af: AreaFunction, c: float, elements_per_m: float, curvature: bool
     ke = a / h
     me = a / (c**2 * sigma2) * h / 6.0
     ce = 2 * np.pi * alpha * w * h / 6.0
-    se = 2 * np.pi * r * h / 6.0  # perimeter-weighted mass matrix of the wall term
+    s_wall = 2 * np.pi * r if wall is None else wall.wall_area(a)
+    se = s_wall * h / 6.0  # wall-area-weighted mass matrix of the wall term
 
     def tri(e: np.ndarray, diag_w: float, off_w: float) -> sp.csc_matrix:
         d = np.zeros(nn)
@@ -115,7 +117,8 @@ def webster_resonances(area_function: AreaFunction, n: int = 4, *, c: float = C_
         raise InputError("must be >= 0", "alpha")
     if wall is not None and wall.mass <= 0:
         raise InputError("Webster resonances need a wall mass > 0", "wall.mass")
-    k_mat, c_mat, m_mat, w_mat = _matrices(area_function, c, elements_per_m, curvature, alpha, glottis, time, lips)
+    k_mat, c_mat, m_mat, w_mat = _matrices(area_function, c, elements_per_m, curvature, alpha, glottis, time, lips,
+                                            wall)
     lossy = (c_mat.nnz > 0 and abs(c_mat).sum() > 0) or wall is not None
     q_default = max(4 * n, n + 8, 48 if wall is not None else 0)
     n_rigid = n + (1 if lips == "closed" else 0)  # closed lips: the uniform mode at 0 Hz comes first

@@ -66,7 +66,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     speed = []
     for label, af in cases.items():
         times: dict[str, tuple[list[float], list[float]]] = {w: ([], []) for w in ("lossy", "yielding")}
-        subs = 0
+        subs = 0.0
         for _ in range(args.repeats):
             for w in times:
                 t0, c0 = time.perf_counter(), time.process_time()
@@ -74,7 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 times[w][0].append(time.perf_counter() - t0)
                 times[w][1].append(time.process_time() - c0)
                 subs = res.substeps
-        row: dict = {"case": label, "sections": af.n_sections, "substeps": subs, "audio_s": args.duration}
+        row: dict = {"case": label, "sections": af.n_sections, "substeps": round(subs, 4), "audio_s": args.duration}
         for w, (wall_t, cpu_t) in times.items():
             t, c = statistics.median(wall_t), statistics.median(cpu_t)
             row[w] = {"wall_ms": round(t * 1e3, 2), "cpu_ms": round(c * 1e3, 2),
@@ -85,7 +85,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"  {label:<32} lossy CPU {row['lossy']['cpu_ms']:7.1f} ms = {row['lossy']['realtime_cpu']:6.1f}x, "
               f"yielding CPU {row['yielding']['cpu_ms']:7.1f} ms = {row['yielding']['realtime_cpu']:6.1f}x "
               f"real time (wall clock {row['yielding']['realtime_wall']:.1f}x); yielding / lossy "
-              f"{row['cpu_ratio_yielding_over_lossy']:.2f} ({subs} steps/sample)")
+              f"{row['cpu_ratio_yielding_over_lossy']:.2f} ({subs:.2f} steps/sample)")
     tube = uniform_tube(0.175, 3e-4, 40)
     res = simulate(tube, args.duration, radiation="ideal", walls="rigid")
     f = measure_formants(res.audio, res.fs, start=0.5 * args.duration)
@@ -138,10 +138,11 @@ def _write_results(folder: str, speed: list, args: argparse.Namespace) -> None:
         "audio": "two-mass glottis, 0.5 s, Burg over whole cycles (0.25-0.5 s, ceiling 5000 Hz) and closed phases",
         "vowels": rows}, indent=1) + "\n")
     print(f"  wrote {out / 'synthesis_speed.json'} and {out / 'published_story2008.json'}")
-    print(f"  {'Story 2008':<6} {'published':>16} {'lossy':>16} {'yielding':>16} {'audio Burg':>16} {'closed phase':>16}")
+    print(f"  {'Story 2008':<6} {'published':>16} {'lossy':>16} {'yielding':>16} {'yielding, S=perim.':>18} "
+          f"{'audio Burg':>16} {'closed phase':>16}")
     for r in rows:
-        cells = [r["published"], r["resonances"]["lossy"], r["resonances"]["yielding"], r["audio_burg"],
-                 r["audio_closed_phase"] or [float("nan")] * 3]
+        cells = [r["published"], r["resonances"]["lossy"], r["resonances"]["yielding"],
+                 r["resonances"]["yielding_perimeter"], r["audio_burg"], r["audio_closed_phase"] or [float("nan")] * 3]
         print(f"  /{r['vowel']}/{'':<{5 - len(r['vowel'])}}" + " ".join(
             f"{'/'.join(f'{x:.0f}' for x in c):>16}" for c in cells))
 
