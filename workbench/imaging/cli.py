@@ -1,4 +1,5 @@
-"""Sub-commands ``workbench phantom ...`` (synthetic cohort) and ``workbench volume info``."""
+"""Sub-commands ``workbench phantom ...`` (synthetic cohort and cine subject), ``workbench volume ...`` and
+``workbench airway segment`` (the vocal-tract airway of a scan, its area function and resonances)."""
 
 from __future__ import annotations
 
@@ -72,6 +73,111 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="slice thickness per stack, mm [each stack's slice spacing]")
     r.add_argument("--no-register", action="store_true", help="trust the stacks' headers (no rigid correction)")
     r.set_defaults(func=_cmd_volume_reconstruct)
+
+    _register_airway(subparsers)
+
+    ci = sub.add_parser("cine", help="dynamic subject: 26 cine frames (0.9 s) of tongue and jaw moved by a forward "
+                        "FE simulation of a known activation pattern, with per-frame truth")
+    ci.add_argument("--out", required=True, help="output folder (written whole or not at all)")
+    ci.add_argument("--seed", type=int, default=0, help="noise seed (default 0); the motion does not depend on it")
+    ci.add_argument("--force", action="store_true", help="replace --out even when it holds other files")
+    ci.set_defaults(func=_cmd_cine)
+
+
+def _cmd_cine(args: argparse.Namespace) -> int:
+    from workbench.imaging.phantom.cine_writer import write_cine
+    from workbench.progress import ProgressBar
+
+    t0 = time.perf_counter()
+    bar = ProgressBar()
+    index = write_cine(args.out, seed=args.seed, force=args.force, progress=lambda f, what: bar(f, what))
+    bar.done()
+    s = index["seconds"]
+    st = index["stack"]
+    print(f"wrote {index['n_frames']} cine frames ({index['times_s'][-1]:.2f} s, one sagittal stack each: "
+          f"{st['inplane_mm']} mm in-plane, {st['slice_thickness_mm']} mm slices) and their truth to {args.out}")
+    print(f"simulation {s['simulation']:.1f} s, rendering {s['render_and_write']:.1f} s, fields {s['fields']:.1f} s; "
+          f"total {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _point(text: str) -> list[float]:
+    return [float(t) for t in text.replace(",", " ").split()]
+
+
+def _register_airway(subparsers: argparse._SubParsersAction) -> None:
+    a = subparsers.add_parser("airway", help="the vocal-tract airway of a scan: label, area function, resonances")
+    asub = a.add_subparsers(dest="airway_command", metavar="ACTION")
+    a.set_defaults(func=lambda args: (a.print_help(), 1)[1])
+    g = asub.add_parser("segment", help="threshold-plus-connectivity airway between seeds, its centre line, "
+                        "area function and resonances (Webster and 3D Helmholtz), with a PNG figure")
+    g.add_argument("volume", help="CT or MRI volume (NIfTI / NRRD / MHA file or DICOM folder), air dark")
+    g.add_argument("--out", required=True, help="output folder (written whole)")
+    g.add_argument("--lips", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"),
+                   help="world point (mm, RAS+) at the mouth end of the tract")
+    g.add_argument("--glottis", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help="world point (mm) at the glottis end [the lowest air behind the tongue]")
+    g.add_argument("--via", type=float, nargs=3, action="append", default=None, metavar=("X", "Y", "Z"),
+                   help="a point the tract passes (repeat, in order from the glottis), e.g. in the oropharynx")
+    g.add_argument("--threshold", type=float, default=None,
+                   help="air threshold in the image's units [half-way between air and soft tissue]")
+    g.add_argument("--detour", type=float, default=12.0,
+                   help="longest detour (mm) a tract voxel may add to the seeds' geodesic [12]")
+    g.add_argument("--mesh-size", type=float, default=3.0, help="tetrahedron size for Helmholtz, mm [3]")
+    g.add_argument("--series", default=None, help="DICOM series (index, UID or description)")
+    g.add_argument("--force", action="store_true", help="replace --out even when it holds other files")
+    g.set_defaults(func=_cmd_airway_segment)
+
+
+AIRWAY_OUTPUTS = ("airway_label.nii.gz", "airway_surface.ply", "area_function.csv", "airway.json", "airway.png")
+
+
+def _cmd_airway_segment(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from workbench.acoustics.area import save_area_csv
+    from workbench.imaging.airway import label_surface, segment_tract
+    from workbench.imaging.airway_acoustics import plot_tract, tract_acoustics
+    from workbench.imaging.io import read_volume, write_surface, write_volume
+    from workbench.outputs import atomic_write_text, output_folder
+
+    if not (args.mesh_size > 0):
+        raise InputError(f"must be a positive length in mm, got {args.mesh_size}", "--mesh-size")
+    dest = output_folder(args.out, AIRWAY_OUTPUTS, force=args.force, command="airway segment")
+    series: str | int | None = args.series
+    if isinstance(series, str) and series.isdigit():
+        series = int(series)
+    t0 = time.perf_counter()
+    image = read_volume(args.volume, series=series)
+    seg = segment_tract(image, np.asarray(args.lips), None if args.glottis is None else np.asarray(args.glottis),
+                        via=[np.asarray(p) for p in (args.via or [])], threshold=args.threshold,
+                        detour_mm=args.detour)
+    t1 = time.perf_counter()
+    ac = tract_acoustics(seg, image, h=args.mesh_size * 1e-3)
+    verts, faces = label_surface(seg.label, image, seg.threshold, path=seg.path)
+    summary = {"format": "workbench-airway-ct", "version": 1, "volume": str(args.volume),
+               "threshold": seg.threshold, "glottis_mm": seg.glottis.tolist(), "lips_mm": seg.lips.tolist(),
+               "via_mm": [list(p) for p in (args.via or [])], "detour_mm": args.detour,
+               "label_voxels": int(seg.label.data.sum()), "label_volume_mm3": seg.volume_mm3,
+               "geodesic_length_mm": seg.length_mm, "segment_seconds": t1 - t0, **ac.as_dict()}
+    with dest as folder:
+        write_volume(seg.label, folder.file("airway_label.nii.gz"))
+        write_surface(verts, faces, folder.file("airway_surface.ply"))
+        save_area_csv(ac.area_function, folder.file("area_function.csv"))
+        atomic_write_text(folder.file("airway.json"), json.dumps(summary, indent=1) + "\n")
+        plot_tract(image, seg, ac, folder.file("airway.png"),
+                   title=f"{args.volume}: airway by threshold ({seg.threshold:.0f}) + connectivity, "
+                         f"detour <= {args.detour:g} mm")
+        for name in AIRWAY_OUTPUTS:
+            folder.written(name)
+    h, w = ac.helmholtz["closed"], ac.webster["closed"]
+    print(f"wrote {dest.out}: {summary['label_voxels']} voxels ({seg.volume_mm3 / 1e3:.1f} cm^3), centre line "
+          f"{ac.length * 1e3:.0f} mm (pharynx {ac.pharynx_length * 1e3:.0f} mm)")
+    print("resonances (Hz, glottis end closed):  " + "  ".join(f"R{k + 1} {a:.0f} / {b:.0f}"
+                                                       for k, (a, b) in enumerate(zip(h, w, strict=True)))
+          + "   (3D Helmholtz / Webster)")
+    print(f"elapsed {time.perf_counter() - t0:.1f} s")
+    return 0
 
 
 def _cmd_volume_reconstruct(args: argparse.Namespace) -> int:
