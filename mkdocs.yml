@@ -35,18 +35,24 @@ nav:
   - Conventions: conventions.md
   - User guide:
       - Synthetic MRI cohort: guide/phantom.md
+      - Cine phantom: guide/cine-phantom.md
       - Volumes and surfaces: guide/imaging.md
       - Segmentation: guide/segmentation.md
       - Browser workbench: guide/browser.md
       - FE core: guide/fem.md
       - Tongue-jaw-hyoid models: guide/anatomy.md
       - Subject FE models: guide/subject-models.md
+      - Muscle fibres: guide/fibres.md
       - Inverse simulation: guide/inverse.md
       - Acoustics: guide/acoustics.md
       - Backend: guide/backend.md
   - Reliability: reliability.md
   - Results:
+      - Segmentation: results/segmentation-record.md
       - Segmentation history: results/segmentation.md
+      - Acoustics: results/acoustics.md
+      - Airway of a real head CT: results/airway-ct.md
+      - Cine tracking: results/cine-tracking.md
   - Development: development.md
   - Changelog: changelog.md
   - API reference:
@@ -57,6 +63,7 @@ nav:
       - fem: reference/fem.md
       - anatomy: reference/anatomy.md
       - muscles: reference/muscles.md
+      - modelling: reference/modelling.md
       - meshing: reference/meshing.md
       - inverse: reference/inverse.md
       - acoustics: reference/acoustics.md

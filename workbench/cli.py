@@ -29,8 +29,10 @@ COMMAND_MODULES = (
     "workbench.segmentation.cli",  # segment, protocol segmentation
     "workbench.app.cli",  # serve
     "workbench.anatomy.cli",  # import artisynth, model info, simulate
+    "workbench.modelling.cli",  # model compare (after anatomy: it joins the model group)
     "workbench.meshing.cli",  # mesh (FE meshing, registration, transfer)
     "workbench.inverse.cli",  # inverse
+    "workbench.tracking.cli",  # cine track
     "workbench.acoustics.cli",  # acoustics resonances | synth | helmholtz
     "workbench.sessions.cli",  # session replay | info
 )
@@ -46,6 +48,7 @@ BENCHMARKS = {
     "acoustics": "workbench.benchmarks.acoustics",
     "server": "server.bench",
     "phantom": "workbench.benchmarks.phantom",
+    "modelling": "workbench.benchmarks.modelling",
 }
 
 #: ``workbench demo [NAME]`` runs ``run_demo(args)`` of these modules.

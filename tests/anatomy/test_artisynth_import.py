@@ -171,9 +171,9 @@ def test_jaw_bodies_and_muscles(model: TongueJawModel) -> None:
         left, right = model.jaw_muscle(f"{g}_L"), model.jaw_muscle(f"{g}_R")
         assert np.allclose(left.origin * [-1, 1, 1], right.origin)
         assert left.origin[0] <= 0 and left.max_force == right.max_force
-        assert left.opt_length == pytest.approx(left.rest_length)
+        assert left.lopt == pytest.approx(left.rest_length)
     at = model.jaw_muscle("AT_L")
-    assert at.max_force == 158.0 and at.max_length / at.opt_length == pytest.approx(95.92 / 75.54)
+    assert at.max_force == 158.0 and at.lmax / at.lopt == pytest.approx(95.92 / 75.54)
     assert (at.origin_body, at.insertion_body) == ("maxilla", "mandible")
     assert model.jaw_muscle("AD_R").insertion_body == "hyoid"
     assert set(model.disabled_muscles) == {"GH_L", "GH_R", "AM_L", "AM_R", "PM_L", "PM_R"}

@@ -113,8 +113,8 @@ def test_bones_and_jaw_muscles(model) -> None:
     assert groups == set(TABLE_2_2)
     for m in model.jaw_muscles:
         e = TABLE_2_2[m.group]
-        assert m.max_force == e.max_force and m.opt_length == pytest.approx(m.rest_length)
-        assert m.max_length / m.opt_length == pytest.approx(e.max_length_mm / e.opt_length_mm)
+        assert m.max_force == e.max_force and m.lopt == pytest.approx(m.rest_length)
+        assert m.lmax / m.lopt == pytest.approx(e.max_length_mm / e.opt_length_mm)
         assert (m.origin_body, m.insertion_body) == (e.origin, e.insertion)
         assert (m.origin[0] < 0) == (m.side == "L")
     # closers pull the mandible up, openers' lines run forward or downward from the mandible

@@ -63,7 +63,7 @@ def lying_nifti(path: Path, dims: tuple[int, int, int] = (1200, 1200, 1200)) -> 
 
 
 #: engine settings that keep a registration on the small pair to about a second
-FAST = ["--n-vertices", "642", "--clusters", "30", "--radius-mm", "6", "--profile-length", "16",
+FAST = ["--preset", "thesis", "--n-vertices", "642", "--clusters", "30", "--radius-mm", "6", "--profile-length", "16",
         "--search-range", "3", "--init-iterations", "4", "--deform-iterations", "4"]
 
 

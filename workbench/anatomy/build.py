@@ -209,7 +209,7 @@ def build_fe(
     -------
     (``workbench.fem.FEModel``, :class:`FEHandles`).
     """
-    from workbench.fem import BlemkerFibre, CurveConstraint, FEModel, MooneyRivlin, PeckLaw, RigidBody
+    from workbench.fem import BlemkerFibre, CurveConstraint, FEModel, MooneyRivlin, RigidBody
 
     if bones not in ("coupled", "fixed"):
         raise InputError(f"must be 'coupled' or 'fixed', got {bones!r}", "bones")
@@ -316,8 +316,7 @@ def build_fe(
         for m in model.active_jaw_muscles:
             o = fe.body_point(m.origin_body, m.origin.tolist())
             ins = fe.body_point(m.insertion_body, m.insertion.tolist())
-            fe.add_axial_muscle(m.name, o, ins, PeckLaw(m.max_force, m.opt_length, m.max_length, m.tendon_ratio,
-                                                       m.passive_fraction, m.damping))
+            fe.add_axial_muscle(m.name, o, ins, m.law)
             jaw_names.append(m.name)
         for jex in model.exciters:
             for tg in jex.targets:

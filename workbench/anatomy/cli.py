@@ -37,6 +37,9 @@ def _save_model(model: TongueJawModel, out: str, force: bool, command: str) -> P
 #: the files of a model folder
 MODEL_FILES = ["model.json", "arrays.npz"]
 
+#: the ``workbench model`` sub-command group once registered, for packages that add commands to it
+MODEL_COMMANDS: list[argparse._SubParsersAction] = []
+
 
 def _cmd_import(args: argparse.Namespace) -> int:
     from workbench.anatomy.artisynth import import_artisynth
@@ -143,6 +146,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     p = subparsers.add_parser("model", help="inspect or export tongue-jaw-hyoid models")
     sub = p.add_subparsers(dest="model_cmd", metavar="CMD", required=True)
+    MODEL_COMMANDS[:] = [sub]
     q = sub.add_parser("info", help="counts, bundles, bodies, muscles and exciters of a model")
     q.add_argument("model", nargs="?", default="builtin", help="model folder or 'builtin' (default)")
     q.add_argument("--json", action="store_true")

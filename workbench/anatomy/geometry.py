@@ -8,17 +8,13 @@ from __future__ import annotations
 import numpy as np
 
 from workbench.fem.mesh import Mesh
+from workbench.geometry import boundary_faces, triangulate_faces
 from workbench.types import FloatArray, IntArray
 
 #: Natural coordinates of the VTK hex corners on [-1, 1]^3.
 HEX_CORNERS = np.array(
     [[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1], [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]],
     dtype=np.float64,
-)
-
-#: Faces of a VTK hex as quads, counter-clockwise seen from outside.
-HEX_FACES = np.array(
-    [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]], dtype=np.int64
 )
 
 
@@ -99,15 +95,6 @@ def element_connectivity(mesh: Mesh) -> list[IntArray]:
     return [row for c in mesh.cells.values() for row in c]
 
 
-def hex_boundary_quads(hexes: np.ndarray) -> IntArray:
-    """(f, 4) int: the quads of a hex mesh used by exactly one element, oriented outward."""
-    quads = np.asarray(hexes)[:, HEX_FACES].reshape(-1, 4)
-    key = np.sort(quads, axis=1)
-    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    return quads[counts[inv.reshape(-1)] == 1]
-
-
 def boundary_triangles(mesh: Mesh) -> IntArray:
-    """(t, 3) int outward triangles of the boundary of a hex mesh (each quad split in two)."""
-    q = hex_boundary_quads(mesh.cells.get("hex8", np.zeros((0, 8), dtype=np.int64)))
-    return np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+    """(t, 3) int outward triangles of the mesh's boundary (each quad split in two)."""
+    return triangulate_faces(boundary_faces(mesh.cells)[0])

@@ -13,8 +13,6 @@ Arrays are saved uncompressed as float64 / int64 so a round trip is exact; no pi
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -25,6 +23,7 @@ import numpy as np
 from workbench.errors import FormatError, InputError
 from workbench.fem.mesh import Mesh
 from workbench.muscles.bundles import AxialMuscle, Bundle, Exciter
+from workbench.outputs import atomic_path
 from workbench.types import FloatArray, IntArray, StrPath
 
 FORMAT = "workbench.tongue_jaw_model"
@@ -438,15 +437,9 @@ class TongueJawModel:
 
 
 def _atomic_write(path: Path, write: Any) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """``write(fh)`` into a binary file that replaces ``path`` whole (:func:`workbench.outputs.atomic_path`)."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        write(fh)
 
 
 def save(model: TongueJawModel, directory: StrPath) -> Path:

@@ -15,11 +15,12 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from workbench.errors import InputError
+from workbench.fem.actuators import PeckLaw
 from workbench.types import FloatArray, IntArray
 
 SIDES = ("L", "R")
@@ -120,16 +121,19 @@ class Bundle:
 
 @dataclass(frozen=True, eq=False)
 class AxialMuscle:
-    """A point-to-point Hill-type muscle of the Peck form (see ``workbench/notes`` fe-anchors).
+    """A point-to-point Hill-type muscle of the Peck form between two rigid bodies (see fe-anchors).
+
+    The Peck parameters carry the names of :class:`workbench.fem.actuators.PeckLaw`, and :attr:`law`
+    is that law, as the FE model uses it.
 
     Attributes
     ----------
     name: ``"AT_L"`` etc.
     origin_body, insertion_body: names of rigid bodies (``"maxilla"``, ``"mandible"``, ``"hyoid"``).
     origin, insertion: (3,) float, world positions at rest, m.
-    max_force: N. opt_length, max_length: m (opt = rest length, max = the Peck maximum length).
+    max_force: N. lopt, lmax: optimal and maximum length, m (lopt = rest length).
     tendon_ratio: fraction of the optimal length taken by tendon (0..1).
-    passive_fraction: passive force at and beyond max_length, as a fraction of max_force.
+    passive_fraction: passive force at and beyond lmax, as a fraction of max_force.
     damping: N s/m along the line of action.
     """
 
@@ -139,11 +143,14 @@ class AxialMuscle:
     origin: FloatArray
     insertion: FloatArray
     max_force: float
-    opt_length: float
-    max_length: float
+    lopt: float
+    lmax: float
     tendon_ratio: float = 0.0
     passive_fraction: float = 0.015
     damping: float = 0.0
+
+    #: the legacy file keys of the Peck lengths, still read
+    LEGACY_KEYS: ClassVar[dict[str, str]] = {"opt_length": "lopt", "max_length": "lmax"}
 
     def __post_init__(self) -> None:
         for k in ("origin", "insertion"):
@@ -151,8 +158,8 @@ class AxialMuscle:
             if v.shape != (3,) or not np.all(np.isfinite(v)):
                 raise InputError(f"{k} must be 3 finite numbers", f"muscle {self.name}")
             object.__setattr__(self, k, v)
-        if self.max_force < 0 or self.opt_length <= 0 or self.max_length <= self.opt_length:
-            raise InputError("need max_force >= 0 and 0 < opt_length < max_length", f"muscle {self.name}")
+        if self.max_force < 0 or self.lopt <= 0 or self.lmax <= self.lopt:
+            raise InputError("need max_force >= 0 and 0 < lopt < lmax", f"muscle {self.name}")
         if not 0.0 <= self.tendon_ratio < 1.0:
             raise InputError(f"tendon_ratio must be in [0, 1), got {self.tendon_ratio}", f"muscle {self.name}")
 
@@ -168,6 +175,11 @@ class AxialMuscle:
     def rest_length(self) -> float:
         return float(np.linalg.norm(self.insertion - self.origin))
 
+    @property
+    def law(self) -> PeckLaw:
+        """The FE model's Peck law with these parameters."""
+        return PeckLaw(self.max_force, self.lopt, self.lmax, self.tendon_ratio, self.passive_fraction, self.damping)
+
     def to_json(self) -> dict[str, Any]:
         return {
             "name": self.name,
@@ -176,8 +188,8 @@ class AxialMuscle:
             "origin": self.origin.tolist(),
             "insertion": self.insertion.tolist(),
             "max_force": self.max_force,
-            "opt_length": self.opt_length,
-            "max_length": self.max_length,
+            "lopt": self.lopt,
+            "lmax": self.lmax,
             "tendon_ratio": self.tendon_ratio,
             "passive_fraction": self.passive_fraction,
             "damping": self.damping,
@@ -185,8 +197,9 @@ class AxialMuscle:
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> AxialMuscle:
+        d = {cls.LEGACY_KEYS.get(k, k): v for k, v in d.items()}
         try:
-            return cls(**{k: d[k] for k in cls.__dataclass_fields__})
+            return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k != "LEGACY_KEYS"})
         except KeyError as exc:
             raise InputError(f"muscle entry lacks {exc.args[0]!r}", "jaw_muscles") from None
 

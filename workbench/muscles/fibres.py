@@ -14,8 +14,6 @@ Units are those of the mesh (metres for FE models). Muscle sets are saved as JSO
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -27,7 +25,8 @@ from workbench.errors import FormatError, InputError
 from workbench.fem.mesh import Mesh
 from workbench.muscles.bundles import Bundle
 from workbench.muscles.transfer import compatibility, element_centroids, queue_assign
-from workbench.types import FloatArray, StrPath
+from workbench.outputs import write_atomic
+from workbench.types import FloatArray, IntArray, StrPath
 
 FORMAT = "workbench.muscles"
 VERSION = 1
@@ -118,17 +117,7 @@ class MuscleSet:
 
     def save(self, path: StrPath) -> Path:
         """Writes the JSON file atomically."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-        try:
-            with os.fdopen(fd, "w") as fh:
-                json.dump(self.to_json(), fh)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-        return path
+        return write_atomic(path, json.dumps(self.to_json()).encode())
 
     @classmethod
     def load(cls, path: StrPath) -> MuscleSet:
@@ -172,32 +161,142 @@ class Membership:
     elements: dict[str, np.ndarray]  #: bundle -> sorted element indices
     directions: dict[str, FloatArray]  #: bundle -> (k, 3) unit fibre direction of each member element
     overlaps: int  #: elements shared by non-interdigitating bundles (0 by construction)
+    #: the per-element distances behind it, for an incremental update after an edit of a few bundles
+    field: MembershipField | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class MembershipField:
+    """What membership is computed from, kept so that an edit of one bundle recomputes one column.
+
+    Attributes
+    ----------
+    names: bundle names, in the muscle set's order (b of them).
+    centroids: (e, 3) element centroids (mesh unit).
+    distance: (e, b) distance of each centroid to the nearest fibre segment of each bundle, exact within
+        the bundle's capture radius and only known to exceed it beyond (see :func:`near_segment_distance`):
+        only which bundles hold a centroid within their radius, and the order of those, decide membership.
+    direction: (e, b, 3) unit direction of that nearest segment (zero where the distance is inf).
+    radius: (b,) capture radii. compat: (b, b) bool, bundles that may share an element.
+    assign: (e, b) bool, the queue rule's result. The arrays are never changed in place.
+    """
+
+    names: tuple[str, ...]
+    centroids: FloatArray
+    distance: FloatArray
+    direction: FloatArray
+    radius: FloatArray
+    compat: np.ndarray
+    assign: np.ndarray
+    tree: Any = None  #: scipy cKDTree of the centroids (built once, shared by updated fields)
+
+    def result(self) -> Membership:
+        from workbench.muscles.transfer import count_overlaps
+
+        a = self.assign
+        elements = {n: np.flatnonzero(a[:, i]) for i, n in enumerate(self.names)}
+        directions = {n: self.direction[a[:, i], i] for i, n in enumerate(self.names)}
+        return Membership(elements, directions, count_overlaps(a, self.compat), self)
+
+    def updated(self, muscles: MuscleSet, changed: Sequence[str]) -> MembershipField:
+        """The field after bundles ``changed`` of ``muscles`` were edited (same names, same order).
+
+        Only the changed bundles' columns are recomputed, and the queue rule only for the elements
+        that lie in one of their regions before or after the edit: an element outside a bundle's
+        region is not affected by where that bundle lies.
+        """
+        if tuple(muscles.names) != self.names:
+            raise InputError("the muscle set's bundles differ from the membership's", "membership")
+        cols = [self.names.index(n) for n in dict.fromkeys(changed)]
+        if not cols:
+            return self
+        dist = self.distance.copy()
+        direc = self.direction.copy()
+        radius = self.radius.copy()
+        for i in cols:
+            b = muscles.bundles[i]
+            dist[:, i], direc[:, i] = _bundle_field(self.centroids, b, self.tree)
+            radius[i] = b.radius
+        old_in = self.distance[:, cols] <= self.radius[cols][None, :]
+        new_in = dist[:, cols] <= radius[cols][None, :]
+        rows = np.flatnonzero(old_in.any(axis=1) | new_in.any(axis=1))
+        assign = self.assign.copy()
+        if len(rows):
+            inside = dist[rows] <= radius[None, :]
+            assign[rows] = queue_assign(dist[rows], inside, self.compat)
+        return MembershipField(self.names, self.centroids, dist, direc, radius, self.compat, assign, self.tree)
+
+
+def near_segment_distance(points: FloatArray, tree: Any, a: FloatArray, b: FloatArray,
+                          reach: float) -> tuple[FloatArray, IntArray]:
+    """Distance (n,) from each point to the nearest segment a (s, 3) -> b (s, 3), and its index (n,).
+
+    Exact for every point within ``reach`` of some segment (found through ``tree``, a cKDTree of the
+    points: each segment's candidates lie within reach plus half its length of its midpoint). For the
+    others it is more than ``reach``: the distance to a nearby segment, or inf (index 0) when none is near.
+    """
+    n = len(points)
+    dist = np.full(n, np.inf)
+    arg = np.zeros(n, dtype=np.int64)
+    if len(a) == 0 or n == 0:
+        return dist, arg
+    u = b - a
+    half = 0.5 * np.linalg.norm(u, axis=1)
+    lists = tree.query_ball_point(0.5 * (a + b), reach + half)
+    counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+    if counts.sum() == 0:
+        return dist, arg
+    pts = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists])
+    seg = np.repeat(np.arange(len(a)), counts)
+    w = points[pts] - a[seg]
+    t = np.clip(np.einsum("ki,ki->k", w, u[seg]) / np.maximum(np.einsum("ki,ki->k", u, u)[seg], 1e-300), 0.0, 1.0)
+    d = np.linalg.norm(w - t[:, None] * u[seg], axis=1)
+    order = np.lexsort((seg, d, pts))  # per point: nearest first (ties: lowest segment, as argmin does)
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = pts[order[1:]] != pts[order[:-1]]
+    keep = order[first]
+    dist[pts[keep]] = d[keep]
+    arg[pts[keep]] = seg[keep]
+    return dist, arg
+
+
+def _bundle_field(centroids: FloatArray, bundle: FibreBundle, tree: Any) -> tuple[FloatArray, FloatArray]:
+    """Distance (e,) of each centroid to the bundle's nearest fibre segment (inf beyond reach, see
+    :class:`MembershipField`) and that segment's unit direction (e, 3)."""
+    a, c = bundle.segments()
+    d, seg = near_segment_distance(centroids, tree, a, c, bundle.radius)
+    direc = np.zeros((len(centroids), 3))
+    if len(a) == 0:
+        return d, direc
+    u = c - a
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    near = np.isfinite(d)
+    direc[near] = u[seg[near]]
+    return d, direc
+
+
+def membership_field(mesh: Mesh, muscles: MuscleSet,
+                     interdigitates: Callable[[str, str], bool] | None = None) -> MembershipField:
+    """The :class:`MembershipField` of ``muscles`` on ``mesh``, computed whole."""
+    from scipy.spatial import cKDTree
+
+    cent = element_centroids(mesh)
+    tree = cKDTree(cent)
+    nb = len(muscles.bundles)
+    dist = np.full((len(cent), nb), np.inf)
+    direc = np.zeros((len(cent), nb, 3))
+    for i, b in enumerate(muscles.bundles):
+        dist[:, i], direc[:, i] = _bundle_field(cent, b, tree)
+    radius = np.array([b.radius for b in muscles.bundles], dtype=np.float64)
+    compat = compatibility(muscles.names, interdigitates)
+    assign = queue_assign(dist, dist <= radius[None, :], compat)
+    return MembershipField(tuple(muscles.names), cent, dist, direc, radius, compat, assign, tree)
 
 
 def membership(mesh: Mesh, muscles: MuscleSet,
                interdigitates: Callable[[str, str], bool] | None = None) -> Membership:
     """Elements and per-element fibre directions of every bundle of ``muscles`` on ``mesh``."""
-    cent = element_centroids(mesh)
-    nb = len(muscles.bundles)
-    dist = np.full((len(cent), nb), np.inf)
-    nearest_dir = np.zeros((len(cent), nb, 3))
-    for i, b in enumerate(muscles.bundles):
-        a, c = b.segments()
-        d, seg = point_segment_distance(cent, a, c)
-        dist[:, i] = d
-        if len(a):
-            u = c - a
-            u /= np.linalg.norm(u, axis=1, keepdims=True)
-            nearest_dir[:, i] = u[seg]
-    radius = np.array([b.radius for b in muscles.bundles])
-    inside = dist <= radius[None, :]
-    compat = compatibility(muscles.names, interdigitates)
-    assign = queue_assign(dist, inside, compat)
-    from workbench.muscles.transfer import count_overlaps
-
-    elements = {b.name: np.flatnonzero(assign[:, i]) for i, b in enumerate(muscles.bundles)}
-    directions = {b.name: nearest_dir[assign[:, i], i] for i, b in enumerate(muscles.bundles)}
-    return Membership(elements, directions, count_overlaps(assign, compat))
+    return membership_field(mesh, muscles, interdigitates).result()
 
 
 def fit_radius(mesh: Mesh, bundle: FibreBundle, target_elements: np.ndarray,

@@ -176,21 +176,26 @@ def queue_assign(dist: np.ndarray, inside: np.ndarray, compat: np.ndarray) -> np
     """The queue rule: (n, b) bool assignment from distances (n, b), region tests (n, b), compat (b, b).
 
     Per element, bundles are popped in ascending distance; a popped bundle whose region holds the
-    element takes it and drops every bundle it does not interdigitate with.
+    element takes it and drops every bundle it does not interdigitate with. Vectorised over the
+    elements: the b pops are taken rank by rank, for all elements at once.
     """
     n, nb = dist.shape
     assign = np.zeros((n, nb), dtype=bool)
-    order = np.argsort(dist, axis=1, kind="stable")
-    candidates = np.flatnonzero(inside.any(axis=1))
-    for e in candidates:
-        alive = np.ones(nb, dtype=bool)
-        for i in order[e]:
-            if not alive[i]:
-                continue
-            alive[i] = False
-            if inside[e, i]:
-                assign[e, i] = True
-                alive &= compat[i]
+    rows = np.flatnonzero(inside.any(axis=1))
+    if len(rows) == 0 or nb == 0:
+        return assign
+    order = np.argsort(dist[rows], axis=1, kind="stable")
+    ins = inside[rows]
+    alive = np.ones((len(rows), nb), dtype=bool)
+    got = np.zeros((len(rows), nb), dtype=bool)
+    r = np.arange(len(rows))
+    for rank in range(nb):
+        i = order[:, rank]
+        take = alive[r, i] & ins[r, i]
+        alive[r, i] = False
+        got[r[take], i[take]] = True
+        alive[take] &= compat[i[take]]
+    assign[rows] = got
     return assign
 
 
@@ -205,7 +210,8 @@ def compatibility(names: Sequence[str], interdigitates: Callable[[str, str], boo
 
 def count_overlaps(assign: np.ndarray, compat: np.ndarray) -> int:
     """Number of elements that belong to two bundles that do not interdigitate."""
-    a = assign.astype(np.int64)
+    shared = np.flatnonzero(np.count_nonzero(assign, axis=1) >= 2)  # only these can hold a conflict
+    a = assign[shared].astype(np.int64)
     conflict = (a @ (~compat).astype(np.int64)) * a  # (e, i): i assigned and some incompatible j assigned
     return int(np.sum(conflict.sum(axis=1) > 0))
 
