@@ -38,7 +38,7 @@ import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numba
 import numpy as np
@@ -62,6 +62,44 @@ AREA_EVERY = 8
 EXPLICIT_LOSS_LIMIT = 1.0
 #: dt * w_max of the default solver step (the leapfrog is stable below 2)
 STABILITY = 1.95
+#: pressure drop at the glottal entry in units of rho U^2 / (2 A1^2) (Ishizaka & Flanagan 1972): the
+#: Bernoulli drop 1 plus the contraction loss ENTRY_CONTRACTION
+ENTRY_LOSS = 1.37
+#: the contraction part of ENTRY_LOSS (its value less 1, written out so that the kernel is exact)
+ENTRY_CONTRACTION = 0.37
+#: m^2: a glottal slit narrower than this is closed (no flow)
+CLOSED_AREA = 1e-12
+
+
+class GlottisConstants(NamedTuple):
+    """The two-mass glottis as the compiled kernel takes it (SI), from :class:`TwoMassGlottis` with its
+    tension factor q applied (masses / q, stiffnesses x q) and its damping ratios made resistances."""
+
+    m1: float  #: kg, mass 1
+    m2: float  #: kg, mass 2
+    k1: float  #: N/m, spring of mass 1
+    k2: float  #: N/m, spring of mass 2
+    kc: float  #: N/m, coupling spring
+    r1_open: float  #: N s/m, damping of mass 1 while its slit is open
+    r2_open: float  #: N s/m
+    r1_closed: float  #: N s/m, damping of mass 1 in contact
+    r2_closed: float  #: N s/m
+    eta_k: float  #: 1/m^2, cubic term of the springs
+    eta_h: float  #: 1/m^2, cubic term of the contact springs
+    h1: float  #: N/m, contact spring of mass 1
+    h2: float  #: N/m, contact spring of mass 2
+    length: float  #: m, glottal length l
+    d1: float  #: m, thickness of mass 1
+    d2: float  #: m, thickness of mass 2
+    ag01: float  #: m^2, rest area of slit 1
+    ag02: float  #: m^2, rest area of slit 2
+    mu: float  #: Pa s, air viscosity
+
+    @classmethod
+    def of(cls, glottis: TwoMassGlottis) -> GlottisConstants:
+        """The constants of ``glottis`` (its ``packed()`` values, then the rest areas and the viscosity)."""
+        return cls._make([*(float(v) for v in glottis.packed()), float(glottis.ag01), float(glottis.ag02),
+                          float(glottis.mu)])
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy",
@@ -91,6 +129,8 @@ def _advance_area(n, p, u, a_now, a_next, inv_a, pk, dtc_h, ai, ai_prev, ratio_a
 @numba.njit(cache=True, error_model="numpy", fastmath={"nsz", "arcp", "contract", "afn", "reassoc"})
 def _kernel(n_audio, ds, dt, c, rho, h, frames, frame_times, d0, dd0, radiation, gl, ps_env,
             impulse, explicit, wall, audio, flow, x1_out):  # pragma: no cover - compiled
+    """Runs the tract and the glottis (``gl``: :class:`GlottisConstants`) for ``n_audio`` samples; writes
+    ``audio``, ``flow`` and ``x1_out`` (n_audio,) in place and returns False if the run blew up."""
     n = h.size
     n_frames = frames.shape[0]
     p = np.zeros(n)
@@ -133,10 +173,10 @@ def _kernel(n_audio, ds, dt, c, rho, h, frames, frame_times, d0, dd0, radiation,
     rg = 0.0
     g = 0.0
     ls = 1.0
-    m1, m2, k1, k2, kc = gl[0], gl[1], gl[2], gl[3], gl[4]
-    r1o, r2o, r1c, r2c = gl[5], gl[6], gl[7], gl[8]
-    eta_k, eta_h, hc1, hc2, lg, dg1, dg2 = gl[9], gl[10], gl[11], gl[12], gl[13], gl[14], gl[15]
-    ag01, ag02, mu = gl[16], gl[17], gl[18]
+    m1, m2, k1, k2, kc = gl.m1, gl.m2, gl.k1, gl.k2, gl.kc
+    r1o, r2o, r1c, r2c = gl.r1_open, gl.r2_open, gl.r1_closed, gl.r2_closed
+    eta_k, eta_h, hc1, hc2, lg, dg1, dg2 = gl.eta_k, gl.eta_h, gl.h1, gl.h2, gl.length, gl.d1, gl.d2
+    ag01, ag02, mu = gl.ag01, gl.ag02, gl.mu
     rc2 = rho * c * c
     two_lg = 2.0 * lg
     half_rho = 0.5 * rho
@@ -201,7 +241,7 @@ def _kernel(n_audio, ds, dt, c, rho, h, frames, frame_times, d0, dd0, radiation,
             pin = rc2 * p[0]
             a1 = ag01 + two_lg * x1
             a2 = ag02 + two_lg * x2
-            if a1 > 1e-12 and a2 > 1e-12:
+            if a1 > CLOSED_AREA and a2 > CLOSED_AREA:
                 i1 = 1.0 / a1
                 i2 = 1.0 / a2
                 i1s = i1 * i1
@@ -209,7 +249,7 @@ def _kernel(n_audio, ds, dt, c, rho, h, frames, frame_times, d0, dd0, radiation,
                 ratio = a2 * inv_s
                 if ratio > 1.0:
                     ratio = 1.0
-                qa = half_rho * (0.37 * i1s + (1.0 - 2.0 * ratio * (1.0 - ratio)) * i2s)
+                qa = half_rho * (ENTRY_CONTRACTION * i1s + (1.0 - 2.0 * ratio * (1.0 - ratio)) * i2s)
                 v1c = visc1 * i1s * i1
                 v2c = visc2 * i2s * i2
                 # semi-implicit coupling: the first cell's pressure responds to the new flow
@@ -224,13 +264,13 @@ def _kernel(n_audio, ds, dt, c, rho, h, frames, frame_times, d0, dd0, radiation,
                 ug = sgn * (2.0 * dpg) / (qb + math.sqrt(qb * qb + 4.0 * qa * dpg))
                 pin = pin_star + kap * ug
                 bern = half_rho * ug * ug
-                p11 = ps - 1.37 * bern * i1s
+                p11 = ps - ENTRY_LOSS * bern * i1s
                 p12 = p11 - v1c * ug
                 p21 = p12 - bern * (i2s - i1s)
                 p22 = p21 - v2c * ug
                 pm1 = 0.5 * (p11 + p12)
                 pm2 = 0.5 * (p21 + p22)
-            elif a1 <= 1e-12:
+            elif a1 <= CLOSED_AREA:
                 ug = 0.0
                 pm1 = ps
                 pm2 = pin
@@ -530,7 +570,7 @@ def simulate(area_function: AreaFunction, duration: float = 0.5, *, fs: int = FS
         times = np.array([0.0, 1.0])
     t_audio = np.arange(n_audio) / fs
     ps_env = glottis.ps * np.clip(t_audio / glottis.onset, 0.0, 1.0) if glottis.onset > 0 else np.full(n_audio, glottis.ps)
-    gl = np.concatenate([glottis.packed(), [glottis.ag01, glottis.ag02, glottis.mu]])
+    gl = GlottisConstants.of(glottis)
     wall_par = (np.zeros(4) if model.wall is None
                 else np.array([model.wall.mass, model.wall.resistance, model.wall.stiffness,
                                model.wall.area_ratio or 0.0], dtype=float))

@@ -24,6 +24,7 @@ from workbench.fem.materials import MooneyRivlin, det3
 from workbench.fem.mesh import CELL_TYPES, Mesh
 from workbench.fem.points import BodyPoint, FixedPoint, Marker, NodePoint, Point
 from workbench.fem.rigid import RigidBody, rotation, skew
+from workbench.fem.terms import DEFAULT_TERMS, Blocks, ForceTerm, TermContext, TermEvaluation
 
 log = logging.getLogger(__name__)
 
@@ -552,153 +553,80 @@ class FEModel:
         kappa = np.where(self.stiffen_bulk, self.kappa * scale, self.kappa)
         return coef, kappa
 
+    #: the force terms ``evaluate`` sums, in order (:mod:`workbench.fem.terms`; assign a sequence on an
+    #: instance to change them)
+    terms: Sequence[ForceTerm] = DEFAULT_TERMS
+
     def evaluate(self, state: State, controls: Mapping[str, float] | None = None, need_tangent: bool = True,
-                 load_scale: float = 1.0, theta: np.ndarray | None = None, psd: bool = False) -> ForceEvaluation:
-        """Potential energy, reduced forces (no damping) and stiffness at ``state``.
+                 load_scale: float = 1.0, theta: np.ndarray | None = None, psd: bool = False, *,
+                 terms: Sequence[ForceTerm] | None = None) -> ForceEvaluation:
+        """Potential energy, reduced forces (no damping) and stiffness at ``state``: the sum of the force
+        terms (``terms``, default ``self.terms``: continuum, nodal loads, fibre muscles, rigid bodies,
+        attachments, axial muscles; see :mod:`workbench.fem.terms`).
 
         ``load_scale`` scales gravity and the nodal forces (load stepping). ``theta`` (E,) carried element
         dilatations and ``psd`` (also the projected tangent ``K_psd``): see ``Assembler.evaluate``.
         """
         act = self.actuator_activations(self._checked_controls(controls) if controls is not None else None)
-        coef, kappa = self.element_coefficients(act)
-        fibres = []
-        for b in self.bundles.values():
-            b.fibres.activation = act[b.name]
-            fibres.append(b.fibres)
-        ev = self.assembler.evaluate(state.x, coef, kappa, self.bulk_log, fibres,
-                                     self.formulation == "mean_dilatation", need_tangent, theta=theta, psd=psd)
-        nn = self.n_nodes
-        grad = ev.gradient.copy()
-        energy = ev.energy
-        Kfull = ev.stiffness
-        # external loads on nodes
-        fext = load_scale * (self.nodal_forces + self.node_mass[:, None] * self.gravity[None])
-        energy -= float(np.sum(fext * state.x))
-        grad -= fext.ravel()
-        # point-to-point fibre muscles
-        Kspring = None
-        segs, T, dT, pot = [], [], [], []
-        for fm in self.fibre_muscles.values():
-            a = act[fm.name]
-            if a == 0.0 and not isinstance(fm.law, PeckLaw):
-                continue
-            d = state.x[fm.segments[:, 1]] - state.x[fm.segments[:, 0]]
-            ln = np.linalg.norm(d, axis=1)
-            t, dt, pe = fm.law.force(ln, np.full(len(ln), a))
-            s = fm.max_force * fm.weights
-            segs.append(fm.segments)
-            T.append(t * s)
-            dT.append(dt * s)
-            pot.append(pe * s)
-        if segs:
-            seg = np.vstack(segs)
-            Tn, dTn = np.concatenate(T), np.concatenate(dT)
-            energy += float(np.concatenate(pot).sum())
-            d = state.x[seg[:, 1]] - state.x[seg[:, 0]]
-            ln = np.linalg.norm(d, axis=1)
-            u = d / ln[:, None]
-            g = Tn[:, None] * u
-            gflat = np.zeros((nn, 3))
-            np.add.at(gflat, seg[:, 1], g)
-            np.add.at(gflat, seg[:, 0], -g)
-            grad += gflat.ravel()
-            if need_tangent:
-                k = dTn[:, None, None] * np.einsum("si,sj->sij", u, u) + (Tn / ln)[:, None, None] * (
-                    np.eye(3)[None] - np.einsum("si,sj->sij", u, u))
-                dofs = np.concatenate([3 * seg[:, :1] + np.arange(3), 3 * seg[:, 1:] + np.arange(3)], axis=1)
-                kk = np.zeros((len(seg), 6, 6))
-                kk[:, :3, :3] = k
-                kk[:, 3:, 3:] = k
-                kk[:, :3, 3:] = -k
-                kk[:, 3:, :3] = -k
-                r = np.repeat(dofs, 6, axis=1).ravel()
-                c = np.tile(dofs, (1, 6)).ravel()
-                Kspring = sp.csr_matrix((kk.ravel(), (r, c)), shape=(3 * nn, 3 * nn))
-        P = self.velocity_map(state)
-        fd, offs, ndof = self.layout()
-        simple = self._selection_only()
-        if simple:
+        ctx = TermContext(self, state, act, load_scale, need_tangent, theta, psd)
+        parts: list[tuple[ForceTerm, TermEvaluation]] = []
+        energy = 0.0
+        for term in self.terms if terms is None else terms:
+            part = term.evaluate(ctx)
+            parts.append((term, part))
+            energy += part.energy
+            if part.node_gradient is not None:
+                ctx.node_gradient += part.node_gradient
+        return self._sum_terms(ctx, parts, energy)
+
+    def _sum_terms(self, ctx: TermContext, parts: list[tuple[ForceTerm, TermEvaluation]],
+                   energy: float) -> ForceEvaluation:
+        """The ForceEvaluation of the evaluated terms: node gradients mapped by P, reduced forces, the
+        sparse stiffness matrices plus all blocks, and the masses."""
+        fd, _, ndof = self.layout()
+        grad = ctx.node_gradient
+        if ctx.simple:
             force = np.zeros(ndof)
             force[:len(fd)] = -grad[fd]
         else:
-            force = -(P.T @ grad)
-        Mfe = self._fe_mass(P, simple)
-        Mr = Mfe
-        Kspring = Kspring if Kspring is not None and Kspring.nnz else None
-        mrows: list[np.ndarray] = []
-        mcols: list[np.ndarray] = []
-        mvals: list[np.ndarray] = []
-        K = Kfe = Kpsd = None
-        if need_tangent and Kfull is not None:
-            Kfe = self._reduce(Kfull, state)
-            Ksp = None if Kspring is None else (P.T @ Kspring @ P).tocsr()
-            K = Kfe if Ksp is None else (Kfe + Ksp).tocsr()
-            if ev.stiffness_psd is not None:
-                Kpsd = self._reduce(ev.stiffness_psd, state)
-                Kpsd = Kpsd if Ksp is None else (Kpsd + Ksp).tocsr()
-        # rigid bodies: gravity, attachment geometric stiffness, inertia
-        extra_rows: list[np.ndarray] = []
-        extra_cols: list[np.ndarray] = []
-        extra_vals: list[np.ndarray] = []
-        gnode = grad.reshape(nn, 3)
-        for i, bdy in enumerate(self.bodies):
-            o = offs[i]
-            if o < 0:
-                continue
-            fg = load_scale * bdy.mass * self.gravity
-            force[o:o + 3] += fg
-            energy -= float(fg @ state.body_p[i])
-            Iw = state.body_R[i] @ bdy.inertia @ state.body_R[i].T
-            blkm = np.zeros((6, 6))
-            blkm[:3, :3] = bdy.mass * np.eye(3)
-            blkm[3:, 3:] = Iw
-            rr, cc = np.meshgrid(np.arange(o, o + 6), np.arange(o, o + 6), indexing="ij")
-            mrows.append(rr.ravel())
-            mcols.append(cc.ravel())
-            mvals.append(blkm.ravel())
-            if need_tangent:
-                att = np.flatnonzero(self._attached == i)
-                if len(att):
-                    f = -gnode[att]
-                    dd = state.x[att] - state.body_p[i]
-                    H = (-0.5 * (np.einsum("ki,kj->ij", f, dd) + np.einsum("ki,kj->ij", dd, f))
-                         + np.sum(f * dd) * np.eye(3))
-                    rr, cc = np.meshgrid(np.arange(o + 3, o + 6), np.arange(o + 3, o + 6), indexing="ij")
-                    extra_rows.append(rr.ravel())
-                    extra_cols.append(cc.ravel())
-                    extra_vals.append(H.ravel())
-        # axial muscles between points
-        for am in self.axial_muscles.values():
-            a = act[am.name]
-            xa, xb = self.point_position(am.origin, state), self.point_position(am.insertion, state)
-            d = xb - xa
-            ln = float(np.linalg.norm(d))
-            u = d / ln
-            t, dt, pe = am.law.force(np.array([ln]), np.array([a]))
-            energy += float(pe[0])
-            Ja = self.point_jacobian(am.origin, state, P)
-            Jb = self.point_jacobian(am.insertion, state, P)
-            Jd = Jb - Ja
-            force -= float(t[0]) * (u @ Jd)
-            if need_tangent:
-                k = float(dt[0]) * np.outer(u, u) + float(t[0]) / ln * (np.eye(3) - np.outer(u, u))
-                nz = np.flatnonzero(np.abs(Jd).sum(axis=0))
-                Ks = Jd[:, nz].T @ k @ Jd[:, nz]
-                rr, cc = np.meshgrid(nz, nz, indexing="ij")
-                extra_rows.append(rr.ravel())
-                extra_cols.append(cc.ravel())
-                extra_vals.append(Ks.ravel())
-        if need_tangent and K is not None and extra_rows:
-            Kx = sp.csr_matrix((np.concatenate(extra_vals), (np.concatenate(extra_rows), np.concatenate(extra_cols))),
-                               shape=(ndof, ndof))
-            K = (K + Kx).tocsr()
+            force = -(ctx.P.T @ grad)
+        blocks, mass_blocks = Blocks(), Blocks()
+        stiff: list[tuple[sp.csr_matrix, sp.csr_matrix | None]] = []
+        K_fe: list[sp.csr_matrix] = []
+        masses: list[sp.csr_matrix] = []
+        M_fe: list[sp.csr_matrix] = []
+        elastic = None
+        for term, part in parts:
+            if part.force is not None:
+                force += part.force
+            if ctx.need_tangent and part.stiffness is not None:
+                stiff.append((part.stiffness, part.stiffness_psd))
+                if term.rayleigh:
+                    K_fe.append(part.stiffness)
+            blocks.extend(part.blocks)
+            mass_blocks.extend(part.mass_blocks)
+            if part.mass is not None:
+                masses.append(part.mass)
+                if term.rayleigh:
+                    M_fe.append(part.mass)
+            if elastic is None:
+                elastic = part.elastic
+        K = Kpsd = None
+        if stiff:
+            K = _summed([k for k, _ in stiff])
+            if any(q is not None for _, q in stiff):
+                Kpsd = _summed([k if q is None else q for k, q in stiff])
+        if ctx.need_tangent and blocks:
+            Kx = blocks.matrix(ndof)
+            K = Kx if K is None else (K + Kx).tocsr()
             if Kpsd is not None:
                 Kpsd = (Kpsd + Kx).tocsr()
-        if mrows:
-            Mr = Mr + sp.csr_matrix((np.concatenate(mvals), (np.concatenate(mrows), np.concatenate(mcols))),
-                                    shape=(ndof, ndof))
-        return ForceEvaluation(energy, np.asarray(force).ravel(), K, Kfe, Mr if Mr is Mfe else sp.csr_matrix(Mr), P,
-                               Mfe, Kpsd, ev)
+        Mfe = _summed(M_fe) if M_fe else sp.csr_matrix((ndof, ndof))
+        Mr = _summed(masses) if masses else Mfe
+        if mass_blocks:
+            Mr = Mr + mass_blocks.matrix(ndof)
+        return ForceEvaluation(energy, np.asarray(force).ravel(), K, _summed(K_fe) if K_fe else None,
+                               Mr if Mr is Mfe else sp.csr_matrix(Mr), ctx.P, Mfe, Kpsd, elastic)
 
     def _selection_only(self) -> bool:
         """True when P only selects free node dofs (no node attached to a moving body)."""
@@ -797,6 +725,14 @@ class FEModel:
             bad = (det3(F) <= 0).any(axis=1)
             if bad.any():
                 raise InvertedElementError(b.elements[bad])
+
+
+def _summed(matrices: Sequence[sp.csr_matrix]) -> sp.csr_matrix:
+    """The sum of (ndof, ndof) sparse matrices, in order (the first one itself when alone)."""
+    out = matrices[0]
+    for m in matrices[1:]:
+        out = (out + m).tocsr()
+    return out
 
 
 def natural_coordinates(cell_type: str, Xe: np.ndarray, p: np.ndarray, iters: int = 30) -> np.ndarray | None:

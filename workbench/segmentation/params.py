@@ -7,8 +7,10 @@ spacing ``profile_spacing_mm`` defaults to the target's smallest voxel size (so 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
-from typing import Any
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field, fields, replace
+from types import MappingProxyType
+from typing import Any, TypeVar
 
 from workbench.errors import InputError
 
@@ -21,223 +23,214 @@ TEMPLATES = ("source", "prior_mean")
 PRIOR_FITS = ("evidence", "uniform")
 #: what stands in for a statistical shape prior when the source has none (EngineParams.prior_fallback)
 PRIOR_FALLBACKS = ("none", "template")
+#: motions of the single cluster in initialisation mode (EngineParams.init_transform)
+TRANSFORMS = ("rigid", "similarity")
+
+
+_T = TypeVar("_T")
+
+
+def _param(default: _T, help: str, unit: str = "", *, gt: float | None = None, ge: float | None = None,
+           lt: float | None = None, le: float | None = None, choices: tuple[str, ...] | None = None,
+           name_of: str | None = None) -> _T:
+    """A field of :class:`EngineParams` with its declared constraints in ``dataclasses.Field.metadata``.
+
+    ``help``: one-line meaning; ``unit``: "mm", "samples", "" (a pure number); ``gt``/``ge``/``lt``/``le``:
+    bounds of a number; ``choices``: the allowed strings; ``name_of``: the field names a plugin or
+    measure of this kind (any non-empty string). The kind (int, float, str) and whether None is allowed
+    come from the field's annotation.
+    """
+    meta: dict[str, Any] = {"help": help, "unit": unit}
+    for key, value in (("gt", gt), ("ge", ge), ("lt", lt), ("le", le), ("choices", choices), ("name_of", name_of)):
+        if value is not None:
+            meta[key] = value
+    return field(default=default, metadata=MappingProxyType(meta))  # type: ignore[no-any-return]
+
+
+def _num(v: float) -> str:
+    return f"{v:g}"
+
+
+def bounds_text(meta: Mapping[str, Any]) -> str:
+    """The rule a field's metadata declares, in words ("must be in (0, 2]", "must be positive", ...)."""
+    if "choices" in meta:
+        return f"must be one of {', '.join(meta['choices'])}"
+    if "name_of" in meta:
+        return f"must be the name of {meta['name_of']}"
+    lo = ("(", meta["gt"]) if "gt" in meta else ("[", meta["ge"]) if "ge" in meta else None
+    hi = (")", meta["lt"]) if "lt" in meta else ("]", meta["le"]) if "le" in meta else None
+    if lo and hi:
+        return f"must be in {lo[0]}{_num(lo[1])}, {_num(hi[1])}{hi[0]}"
+    if lo:
+        if lo == ("(", 0):
+            return "must be positive"
+        return f"must be >= {_num(lo[1])}" if lo[1] == 0 else f"must be at least {_num(lo[1])}"
+    if hi:
+        return f"must be < {_num(hi[1])}" if hi[0] == ")" else f"must be <= {_num(hi[1])}"
+    return ""
+
+
+def _within(value: Any, meta: Mapping[str, Any]) -> bool:
+    if "choices" in meta:
+        return value in meta["choices"]
+    if "name_of" in meta:
+        return isinstance(value, str) and bool(value)
+    return (("gt" not in meta or value > meta["gt"]) and ("ge" not in meta or value >= meta["ge"])
+            and ("lt" not in meta or value < meta["lt"]) and ("le" not in meta or value <= meta["le"]))
+
+
+def _coerce(name: str, value: Any, annotation: str) -> Any:
+    """``value`` as the field's kind (int fields take integral floats, float fields take ints), or an
+    InputError naming the field."""
+    kinds = [k.strip() for k in annotation.split("|")]
+    if value is None and "None" in kinds:
+        return None
+    if kinds[0] == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise InputError(f"must be an integer (got {value!r})", name)
+    elif kinds[0] == "float":
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise InputError(f"must be a number (got {value!r})", name)
+        value = float(value)
+        if not math.isfinite(value):
+            raise InputError(f"must be finite (got {value!r})", name)
+    return value
+
+
+@dataclass(frozen=True)
+class Rule:
+    """A constraint between fields: ``holds(params)`` must be true; otherwise an InputError on ``field``
+    says ``why`` and shows the values of ``shows``."""
+
+    field: str
+    holds: Callable[[EngineParams], bool]
+    why: str
+    shows: tuple[str, ...]
 
 
 @dataclass(frozen=True)
 class EngineParams:
     """Parameters of :class:`~workbench.segmentation.engine.SegmentationModel` (validated on creation).
 
-    Attributes
-    ----------
-    clusters: number of shape-matching clusters in deformation mode (>= 1).
-    radius_mm: cluster radius around each centre vertex, mm (> 0).
-    profile_length: samples per 1D profile (L, >= 3).
-    search_range: shifts +-s profile samples searched by the similarity measure (>= 1).
-    profile_spacing_mm: distance between profile samples, mm; None = smallest target voxel size.
-    alpha_e: external (image) force weight, fraction of the best shift applied per iteration (0, 2].
-    alpha_i: internal force weight toward the shape-matching goals (0, 1].
-    spring_stiffness: default stiffness of click springs, fraction of the gap closed per iteration (0, 1].
-    spring_weight: weight of a spring's vertex in the cluster fits (>= 1); plain vertices weigh 1.
-    drag_stiffness: stiffness of the drag spring (0, 1].
-    plastic: rate of the plastic reference update x_ref <- x_ref + plastic (x - x_ref), [0, 1].
-    feature: profile feature, one of "gradient_magnitude", "directional" (gradient . normal), "intensity".
-    blur_sigma_mm: Gaussian blur of the images before the gradient, mm (>= 0).
-    similarity: name of the similarity measure: "ncc" (the thesis), "region" (appearance of the tongue's
-        interior for inward and strong outward moves, NCC elsewhere), or a "similarity_measures" plugin.
-    min_similarity: shifts whose best score is below this are not applied (with the "region" measure: the
-        threshold of its NCC profile match).
-    tolerance_mm: convergence threshold on the mean vertex displacement per iteration, mm (> 0).
-    max_iterations: iteration cap of ``converge`` (>= 1).
-    init_transform: motion of the single cluster in initialisation mode: "rigid" (6 DOF, the thesis) or
-        "similarity" (7 DOF, adds a uniform scale).
-    global_blend: in deformation mode, weight in [0, 1) of the whole-surface fit (of ``init_transform``
-        kind) blended into the cluster goals; > 0 bounds how far the shape drifts from the source shape.
-    min_gain: a vertex moves only if its best shift's score beats the unshifted score by this much (>= 0).
-    spring_radius_mm: around each spring's vertex the image force fades out (zero at the vertex, full at
-        this distance): the expert's click overrides the image locally (0 = no fading).
-    spring_brush_mm: a click moves a patch: the spring's pull on its vertex is also applied to the
-        vertices within this distance, fading smoothly to zero at it (0 = the vertex alone, the thesis).
-    spring_hysteresis_mm: a spring is re-attached to the vertex nearest its point every iteration, but
-        keeps the vertex it pulled last while that one is within this distance of being the nearest
-        (0 = always the nearest, the thesis). Without it the pulled vertex and its neighbours can trade
-        places every iteration, and the surface streams through the spring point and folds.
-    prior_blend: in deformation mode, weight in [0, 1) of the source's statistical shape prior
-        (:mod:`~workbench.segmentation.shape_prior`): a vertex's goal moves prior_blend x (1 - e) toward
-        the prior's fit, e in [0, 1] being the image evidence there (its best similarity score), so the
-        prior fills in where the boundary is invisible; no effect without a prior (0 = the thesis).
-    region_inside_mm, region_outside_mm: lengths of the profile inside / outside a boundary candidate
-        that the "region" measure compares with the tongue's interior intensity, mm (> 0).
-    region_interior_from_mm, region_interior_to_mm: the depths under the current surface, mm, between which
-        the "region" measure samples the tongue's interior intensity (0 <= from < to).
-    region_min_score: a "region" shift is applied only if its score reaches this, in [-1, 1].
-    region_outward_gain: an outward "region" shift must beat the unshifted score by this much; other
-        outward moves follow the NCC profile match (>= 0).
-    appearance: the reference profiles the target's are matched with: "source" (the source image's, the
-        thesis) or "model" (the mean over the shape prior's training subjects,
-        :mod:`~workbench.segmentation.appearance`; needs a prior built with training images).
-    template: the shape the model starts from and the shape-matching reference: "source" (the source's
-        expert surface, the thesis) or "prior_mean" (the shape prior's mean at its training shapes'
-        typical size, :meth:`~workbench.segmentation.shape_prior.ShapePrior.template`; needs a prior).
-        Fixed when the model is built.
-    prior_fit: how the shape prior is fitted to the pulled positions each iteration: "evidence" (each vertex
-        weighted by 0.2 + its image evidence) or "uniform" (every vertex alike); clicks weigh as in the
-        cluster fits either way.
-    prior_outlier_mm: with a prior, surface lying farther than this outside the prior's fit is taken for a
-        leak into a tongue-like neighbour: left out of a refit and pulled toward it as if unseen, in
-        proportion to (distance / this)^2, away from the expert's clicks (mm, >= 0; 0 = off; > 0 needs
-        alpha_e <= 1).
-    prior_fallback: without a statistical shape prior, "none" (``prior_blend`` and ``prior_outlier_mm``
-        have no effect) or "template": the template itself stands in for one, a shape model of no modes
-        whose fit is the template under a similarity pose. With ``prior_outlier_mm`` it then keeps the
-        surface from running far outside the template's best-fitting pose (a leak into a tongue-like
-        neighbour), and ``prior_blend`` fills in, with the template's shape, where the image shows little.
-    gesture_radius_mm: influence radius of a drag or an outside / inside gesture, mm (> 0): the patch of
-        surface within it moves with the vertex pressed (weight (1 - (d / radius)^2)^2 of the distance d),
-        and inside it the image force fades out. The default covers a bulge up to 20 mm across and leaves
-        the surface 15 mm from the press alone.
-    side_margin_mm: an outside (inside) point closer than this to the surface, or on the wrong side of
-        it, pushes the surface this far past it, mm (> 0).
+    Each field declares its meaning, unit and bounds in its metadata (``dataclasses.fields(EngineParams)``,
+    keys "help", "unit", and "gt", "ge", "lt", "le", "choices" or "name_of"; :func:`bounds_text` puts a
+    field's bounds in words); one validator checks them all, and then the constraints between fields
+    (:data:`RULES`). A bad value raises :class:`~workbench.errors.InputError` naming the field and the value.
+    ``help(EngineParams)`` lists the fields with their help, units and bounds.
     """
 
-    clusters: int = 300
-    radius_mm: float = 6.0
-    profile_length: int = 50
-    search_range: int = 5
-    profile_spacing_mm: float | None = None
-    alpha_e: float = 1.0
-    alpha_i: float = 1.0
-    spring_stiffness: float = 0.5
-    spring_weight: float = 20.0
-    drag_stiffness: float = 0.3
-    plastic: float = 0.0
-    feature: str = "gradient_magnitude"
-    blur_sigma_mm: float = 1.0
-    similarity: str = "ncc"
-    min_similarity: float = 0.2
-    tolerance_mm: float = 0.01
-    max_iterations: int = 400
-    init_transform: str = "rigid"
-    global_blend: float = 0.0
-    min_gain: float = 0.0
-    spring_radius_mm: float = 8.0
-    spring_brush_mm: float = 0.0
-    spring_hysteresis_mm: float = 0.0
-    prior_blend: float = 0.0
-    region_inside_mm: float = 5.0
-    region_outside_mm: float = 5.0
-    region_min_score: float = 0.1
-    region_outward_gain: float = 0.6
-    region_interior_from_mm: float = 2.0
-    region_interior_to_mm: float = 8.0
-    appearance: str = "source"
-    template: str = "source"
-    prior_fit: str = "evidence"
-    prior_outlier_mm: float = 0.0
-    prior_fallback: str = "none"
-    gesture_radius_mm: float = 12.0
-    side_margin_mm: float = 1.0
+    clusters: int = _param(300, "number of shape-matching clusters in deformation mode", ge=1)
+    radius_mm: float = _param(6.0, "cluster radius around each centre vertex", "mm", gt=0)
+    profile_length: int = _param(50, "samples per 1D profile (L)", "samples", ge=3)
+    search_range: int = _param(5, "shifts +-s profile samples searched by the similarity measure", "samples",
+                               ge=1)
+    profile_spacing_mm: float | None = _param(
+        None, "distance between profile samples; None = smallest target voxel size", "mm", gt=0)
+    alpha_e: float = _param(1.0, "external (image) force weight, fraction of the best shift applied per "
+                            "iteration", gt=0, le=2)
+    alpha_i: float = _param(1.0, "internal force weight toward the shape-matching goals", gt=0, le=1)
+    spring_stiffness: float = _param(0.5, "default stiffness of click springs, fraction of the gap closed per "
+                                     "iteration", gt=0, le=1)
+    spring_weight: float = _param(20.0, "weight of a spring's vertex in the cluster fits; plain vertices weigh 1",
+                                  ge=1)
+    drag_stiffness: float = _param(0.3, "stiffness of the drag spring", gt=0, le=1)
+    plastic: float = _param(0.0, "rate of the plastic reference update x_ref <- x_ref + plastic (x - x_ref)",
+                            ge=0, le=1)
+    feature: str = _param("gradient_magnitude", "profile feature: gradient magnitude, directional "
+                          "(gradient . normal) or intensity", choices=FEATURES)
+    blur_sigma_mm: float = _param(1.0, "Gaussian blur of the images before the gradient", "mm", ge=0)
+    similarity: str = _param(
+        "ncc", "similarity measure: 'ncc' (the thesis), 'region' (appearance of the tongue's interior for "
+        "inward and strong outward moves, NCC elsewhere), or a 'similarity_measures' plugin",
+        name_of="a similarity measure")
+    min_similarity: float = _param(0.2, "shifts whose best score is below this are not applied (with the "
+                                   "'region' measure: the threshold of its NCC profile match)")
+    tolerance_mm: float = _param(0.01, "convergence threshold on the mean vertex displacement per iteration",
+                                 "mm", gt=0)
+    max_iterations: int = _param(400, "iteration cap of converge", ge=1)
+    init_transform: str = _param("rigid", "motion of the single cluster in initialisation mode: 'rigid' (6 DOF, "
+                                 "the thesis) or 'similarity' (7 DOF, adds a uniform scale)", choices=TRANSFORMS)
+    global_blend: float = _param(
+        0.0, "in deformation mode, weight of the whole-surface fit (of init_transform kind) blended into the "
+        "cluster goals; > 0 bounds how far the shape drifts from the source shape", ge=0, lt=1)
+    min_gain: float = _param(0.0, "a vertex moves only if its best shift's score beats the unshifted score by "
+                             "this much", ge=0)
+    spring_radius_mm: float = _param(
+        8.0, "around each spring's vertex the image force fades out (zero at the vertex, full at this "
+        "distance): the expert's click overrides the image locally (0 = no fading)", "mm", ge=0)
+    spring_brush_mm: float = _param(
+        0.0, "a click moves a patch: the spring's pull on its vertex is also applied to the vertices within "
+        "this distance, fading smoothly to zero at it (0 = the vertex alone, the thesis)", "mm", ge=0)
+    spring_hysteresis_mm: float = _param(
+        0.0, "a spring is re-attached to the vertex nearest its point every iteration, but keeps the vertex it "
+        "pulled last while that one is within this distance of being the nearest (0 = always the nearest, "
+        "the thesis); without it the pulled vertex and its neighbours can trade places every iteration, and "
+        "the surface streams through the spring point and folds", "mm", ge=0)
+    prior_blend: float = _param(
+        0.0, "in deformation mode, weight of the source's statistical shape prior: a vertex's goal moves "
+        "prior_blend x (1 - e) toward the prior's fit, e in [0, 1] being the image evidence there (its best "
+        "similarity score), so the prior fills in where the boundary is invisible; no effect without a "
+        "prior (0 = the thesis); global_blend + prior_blend must stay below 1", ge=0, lt=1)
+    region_inside_mm: float = _param(5.0, "length of the profile inside a boundary candidate that the 'region' "
+                                     "measure compares with the tongue's interior intensity", "mm", gt=0)
+    region_outside_mm: float = _param(5.0, "length of the profile outside a boundary candidate that the "
+                                      "'region' measure compares with the tongue's interior intensity", "mm",
+                                      gt=0)
+    region_min_score: float = _param(0.1, "a 'region' shift is applied only if its score reaches this", ge=-1,
+                                     le=1)
+    region_outward_gain: float = _param(0.6, "an outward 'region' shift must beat the unshifted score by this "
+                                        "much; other outward moves follow the NCC profile match", ge=0)
+    region_interior_from_mm: float = _param(2.0, "depth under the current surface from which the 'region' "
+                                            "measure samples the tongue's interior intensity", "mm", ge=0)
+    region_interior_to_mm: float = _param(8.0, "depth under the current surface down to which the 'region' "
+                                          "measure samples the tongue's interior intensity (deeper than "
+                                          "region_interior_from_mm)", "mm")
+    appearance: str = _param(
+        "source", "the reference profiles the target's are matched with: 'source' (the source image's, the "
+        "thesis) or 'model' (the mean over the shape prior's training subjects, "
+        "workbench.segmentation.appearance; needs a prior built with training images)", choices=APPEARANCES)
+    template: str = _param(
+        "source", "the shape the model starts from and the shape-matching reference: 'source' (the source's "
+        "expert surface, the thesis) or 'prior_mean' (the shape prior's mean at its training shapes' typical "
+        "size, ShapePrior.template; needs a prior); fixed when the model is built", choices=TEMPLATES)
+    prior_fit: str = _param(
+        "evidence", "how the shape prior is fitted to the pulled positions each iteration: 'evidence' (each "
+        "vertex weighted by 0.2 + its image evidence) or 'uniform' (every vertex alike); clicks weigh as in "
+        "the cluster fits either way", choices=PRIOR_FITS)
+    prior_outlier_mm: float = _param(
+        0.0, "with a prior, surface lying farther than this outside the prior's fit is taken for a leak into a "
+        "tongue-like neighbour: left out of a refit and pulled toward it as if unseen, in proportion to "
+        "(distance / this)^2, away from the expert's clicks (0 = off; > 0 needs alpha_e <= 1)", "mm", ge=0)
+    prior_fallback: str = _param(
+        "none", "without a statistical shape prior, 'none' (prior_blend and prior_outlier_mm have no effect) "
+        "or 'template': the template itself stands in for one, a shape model of no modes whose fit is the "
+        "template under a similarity pose; with prior_outlier_mm it then keeps the surface from running far "
+        "outside the template's best-fitting pose (a leak into a tongue-like neighbour), and prior_blend "
+        "fills in, with the template's shape, where the image shows little", choices=PRIOR_FALLBACKS)
+    gesture_radius_mm: float = _param(
+        12.0, "influence radius of a drag or an outside / inside gesture: the patch of surface within it moves "
+        "with the vertex pressed (weight (1 - (d / radius)^2)^2 of the distance d), and inside it the image "
+        "force fades out; the default covers a bulge up to 20 mm across and leaves the surface 15 mm from "
+        "the press alone", "mm", gt=0)
+    side_margin_mm: float = _param(
+        1.0, "an outside (inside) point closer than this to the surface, or on the wrong side of it, pushes "
+        "the surface this far past it", "mm", gt=0)
 
     def __post_init__(self) -> None:
-        def bad(name: str, why: str) -> InputError:
-            return InputError(f"{why} (got {getattr(self, name)!r})", name)
-
-        for name in ("clusters", "profile_length", "search_range", "max_iterations"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int):
-                if isinstance(v, float) and v.is_integer():
-                    object.__setattr__(self, name, int(v))
-                else:
-                    raise bad(name, "must be an integer")
-        for name in ("radius_mm", "profile_spacing_mm", "alpha_e", "alpha_i", "spring_stiffness", "spring_weight",
-                     "drag_stiffness", "plastic", "blur_sigma_mm", "min_similarity", "tolerance_mm", "global_blend",
-                     "min_gain", "spring_radius_mm", "spring_brush_mm", "spring_hysteresis_mm", "prior_blend", "region_inside_mm",
-                     "region_outside_mm", "region_min_score", "region_outward_gain", "region_interior_from_mm",
-                     "region_interior_to_mm", "prior_outlier_mm", "gesture_radius_mm", "side_margin_mm"):
-            v = getattr(self, name)
-            if v is None and name == "profile_spacing_mm":
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise bad(name, "must be a number")
-            object.__setattr__(self, name, float(v))
         for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, float) and not math.isfinite(v):
-                raise bad(f.name, "must be finite")
-        if self.clusters < 1:
-            raise bad("clusters", "must be at least 1")
-        if not self.radius_mm > 0:
-            raise bad("radius_mm", "must be positive")
-        if self.profile_length < 3:
-            raise bad("profile_length", "must be at least 3 samples")
-        if self.search_range < 1:
-            raise bad("search_range", "must be at least 1 sample")
-        if self.profile_spacing_mm is not None and not self.profile_spacing_mm > 0:
-            raise bad("profile_spacing_mm", "must be positive")
-        if not 0 < self.alpha_e <= 2:
-            raise bad("alpha_e", "must be in (0, 2]")
-        if not 0 < self.alpha_i <= 1:
-            raise bad("alpha_i", "must be in (0, 1]")
-        for name in ("spring_stiffness", "drag_stiffness"):
-            if not 0 < getattr(self, name) <= 1:
-                raise bad(name, "must be in (0, 1]")
-        if not self.spring_weight >= 1:
-            raise bad("spring_weight", "must be at least 1")
-        if not 0 <= self.plastic <= 1:
-            raise bad("plastic", "must be in [0, 1]")
-        if self.feature not in FEATURES:
-            raise bad("feature", f"must be one of {', '.join(FEATURES)}")
-        if not self.blur_sigma_mm >= 0:
-            raise bad("blur_sigma_mm", "must be >= 0")
-        if not isinstance(self.similarity, str) or not self.similarity:
-            raise bad("similarity", "must be the name of a similarity measure")
-        if not self.tolerance_mm > 0:
-            raise bad("tolerance_mm", "must be positive")
-        if not 0 <= self.global_blend < 1:
-            raise bad("global_blend", "must be in [0, 1)")
-        if not self.spring_radius_mm >= 0:
-            raise bad("spring_radius_mm", "must be >= 0")
-        if not self.spring_brush_mm >= 0:
-            raise bad("spring_brush_mm", "must be >= 0")
-        if not self.spring_hysteresis_mm >= 0:
-            raise bad("spring_hysteresis_mm", "must be >= 0")
-        if not 0 <= self.prior_blend < 1 or not 0 <= self.global_blend + self.prior_blend < 1:
-            raise bad("prior_blend", "must be in [0, 1), and with global_blend below 1")
-        if not self.min_gain >= 0:
-            raise bad("min_gain", "must be >= 0")
-        for name in ("region_inside_mm", "region_outside_mm"):
-            if not getattr(self, name) > 0:
-                raise bad(name, "must be positive")
-        if not -1 <= self.region_min_score <= 1:
-            raise bad("region_min_score", "must be in [-1, 1]")
-        if not self.region_outward_gain >= 0:
-            raise bad("region_outward_gain", "must be >= 0")
-        if not self.region_interior_from_mm >= 0:
-            raise bad("region_interior_from_mm", "must be >= 0")
-        if not self.region_interior_to_mm > self.region_interior_from_mm:
-            raise bad("region_interior_to_mm", "must be deeper than region_interior_from_mm")
-        if self.appearance not in APPEARANCES:
-            raise bad("appearance", f"must be one of {', '.join(APPEARANCES)}")
-        if self.template not in TEMPLATES:
-            raise bad("template", f"must be one of {', '.join(TEMPLATES)}")
-        for name in ("gesture_radius_mm", "side_margin_mm"):
-            if not getattr(self, name) > 0:
-                raise bad(name, "must be positive")
-        if not self.prior_outlier_mm >= 0:
-            raise bad("prior_outlier_mm", "must be >= 0")
-        if self.prior_outlier_mm > 0 and self.alpha_e > 1:
-            # measured: at alpha_e 1.5 and 2 the outlier rule fed on the image step's overshoot and the
-            # surface drifted off the tongue (Dice 82.6 % and 44.3 % on the protocol's 8 sweep pairs)
-            raise InputError(f"prior_outlier_mm > 0 needs alpha_e <= 1 (got alpha_e {self.alpha_e!r}): with longer "
-                             "image steps the outlier rule feeds on their overshoot and the surface drifts off; "
-                             "set prior_outlier_mm to 0 to use alpha_e > 1", "prior_outlier_mm")
-        if self.prior_fallback not in PRIOR_FALLBACKS:
-            raise bad("prior_fallback", f"must be one of {', '.join(PRIOR_FALLBACKS)}")
-        if self.prior_fit not in PRIOR_FITS:
-            raise bad("prior_fit", f"must be one of {', '.join(PRIOR_FITS)}")
-        if self.init_transform not in ("rigid", "similarity"):
-            raise bad("init_transform", "must be 'rigid' or 'similarity'")
-        if self.max_iterations < 1:
-            raise bad("max_iterations", "must be at least 1")
+            value = _coerce(f.name, getattr(self, f.name), str(f.type))
+            object.__setattr__(self, f.name, value)
+            if value is None and "None" in str(f.type):
+                continue
+            if not _within(value, f.metadata):
+                raise InputError(f"{bounds_text(f.metadata)} (got {value!r})", f.name)
+        for rule in RULES:
+            if not rule.holds(self):
+                got = (repr(getattr(self, rule.field)) if rule.shows == (rule.field,) else
+                       ", ".join(f"{n} {getattr(self, n)!r}" for n in rule.shows))
+                raise InputError(f"{rule.why} (got {got})", rule.field)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -256,6 +249,34 @@ class EngineParams:
         if unknown:
             raise InputError(f"unknown engine parameter(s): {', '.join(unknown)}", "params")
         return replace(self, **changes)
+
+
+#: the constraints between fields, checked after each field's own
+RULES: tuple[Rule, ...] = (
+    Rule("prior_blend", lambda p: p.global_blend + p.prior_blend < 1,
+         "must keep global_blend + prior_blend below 1", ("global_blend", "prior_blend")),
+    Rule("region_interior_to_mm", lambda p: p.region_interior_to_mm > p.region_interior_from_mm,
+         "must be deeper than region_interior_from_mm", ("region_interior_from_mm", "region_interior_to_mm")),
+    # measured: at alpha_e 1.5 and 2 the outlier rule fed on the image step's overshoot and the surface
+    # drifted off the tongue (Dice 82.6 % and 44.3 % on the protocol's 8 sweep pairs)
+    Rule("prior_outlier_mm", lambda p: p.prior_outlier_mm == 0 or p.alpha_e <= 1,
+         "prior_outlier_mm > 0 needs alpha_e <= 1: with longer image steps the outlier rule feeds on their "
+         "overshoot and the surface drifts off; set prior_outlier_mm to 0 to use alpha_e > 1",
+         ("prior_outlier_mm", "alpha_e")),
+)
+
+
+def _field_lines() -> str:
+    lines = ["", "    Attributes", "    ----------"]
+    for f in fields(EngineParams):
+        unit = f", {f.metadata['unit']}" if f.metadata["unit"] else ""
+        rule = bounds_text(f.metadata)
+        lines.append(f"    {f.name} : {f.type} = {f.default!r}{unit}")
+        lines.append(f"        {f.metadata['help']}" + (f" ({rule})" if rule else "") + ".")
+    return "\n".join(lines) + "\n"
+
+
+EngineParams.__doc__ = (EngineParams.__doc__ or "") + _field_lines()
 
 
 # --- presets -----------------------------------------------------------------------------------------------
