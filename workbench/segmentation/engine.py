@@ -411,7 +411,7 @@ class SegmentationModel(CommandModel):
         off = pr.profile_offsets(p.profile_length, h, pad=s)
         prof, valid = pr.sample_profiles(self._feature("target"), x, nrm, off)
         wins = pr.windows(prof, p.profile_length)
-        wvalid = np.asarray(pr.windows(valid, p.profile_length).all(axis=2))
+        wvalid = pr.windows_valid(valid, p.profile_length)
         ref, ref_ok = self._reference_profiles()
         if p.similarity == "region":
             return self._region_targets(x, nrm, h, s, ref, ref_ok, wins, wvalid)
@@ -478,23 +478,7 @@ class SegmentationModel(CommandModel):
         k_out = max(1, int(round(p.region_outside_mm / h)))
         off = np.arange(-(k_in + s), k_out + s + 1) * h
         prof, valid = pr.sample_profiles(feat, x, nrm, off)
-        z2 = np.where(valid, np.minimum(((prof - mu) / sigma) ** 2, 9.0), 0.0)
-        q = np.where(valid, (prof - mu) / sigma, 0.0)
-        # cumulative sums give every window's sums in one pass; a window touching an invalid sample is NaN
-        zero = np.zeros((z2.shape[0], 1))
-        cz2 = np.concatenate([zero, np.cumsum(z2, axis=1)], axis=1)
-        cq = np.concatenate([zero, np.cumsum(q, axis=1)], axis=1)
-        cq2 = np.concatenate([zero, np.cumsum(q * q, axis=1)], axis=1)
-        cbad = np.concatenate([zero, np.cumsum(~valid, axis=1)], axis=1)
-        c = k_in + s + np.arange(-s, s + 1)  # (2 s + 1,) index of each candidate boundary sample
-        lo, hi = c + 1, c + 1 + k_out  # outside window [lo, hi)
-        misfit_in = (cz2[:, c] - cz2[:, c - k_in]) / k_in
-        mean_out = (cq[:, hi] - cq[:, lo]) / k_out  # z of the outside's own level
-        var_out = np.maximum((cq2[:, hi] - cq2[:, lo]) / k_out - mean_out ** 2, 0.0)
-        contrast = np.minimum(mean_out ** 2, 9.0)
-        score = (contrast - misfit_in - np.minimum(var_out, 9.0)) / 9.0
-        bad = (cbad[:, hi] - cbad[:, c - k_in]) > 0
-        return np.where(bad, np.nan, score)
+        return pr.step_scores(prof, valid, mu, sigma, k_in, k_out, s)
 
     def _percentile99(self, feat: pr.FeatureVolume) -> float:
         v = self._p99.get(id(feat.data))

@@ -200,3 +200,73 @@ def best_shifts(scores: FloatArray, window_valid: np.ndarray, min_similarity: fl
     top = s[np.arange(n), best]
     ok = np.isfinite(top) & (top >= min_similarity)
     return best, ok
+
+
+def windows_valid(valid: np.ndarray, length: int) -> np.ndarray:
+    """(n, k) bool: whether every sample of each window of ``length`` in ``valid`` (n, P) bool is valid
+    (k = P - length + 1); the same as ``windows(valid, length).all(axis=2)``, by a running count."""
+    bad = np.concatenate([np.zeros((valid.shape[0], 1), dtype=np.int64), np.cumsum(~valid, axis=1)], axis=1)
+    return (bad[:, length:] - bad[:, : bad.shape[1] - length]) == 0  # type: ignore[no-any-return]
+
+
+@numba.njit(cache=True)
+def _step_scores(prof, valid, mu, sigma, k_in, k_out, s):  # pragma: no cover - compiled
+    n, m = prof.shape
+    out = np.empty((n, 2 * s + 1))
+    cz2 = np.zeros(m + 1)
+    cq = np.zeros(m + 1)
+    cq2 = np.zeros(m + 1)
+    cbad = np.zeros(m + 1, dtype=np.int64)
+    for v in range(n):
+        for j in range(m):
+            if valid[v, j]:
+                q = (prof[v, j] - mu) / sigma
+                z2 = q * q
+                if z2 > 9.0:
+                    z2 = 9.0
+                cz2[j + 1] = cz2[j] + z2
+                cq[j + 1] = cq[j] + q
+                cq2[j + 1] = cq2[j] + q * q
+                cbad[j + 1] = cbad[j]
+            else:
+                cz2[j + 1] = cz2[j] + 0.0
+                cq[j + 1] = cq[j] + 0.0
+                cq2[j + 1] = cq2[j] + 0.0
+                cbad[j + 1] = cbad[j] + 1
+        for i in range(2 * s + 1):
+            c = k_in + i
+            lo = c + 1
+            hi = c + 1 + k_out
+            if cbad[hi] - cbad[c - k_in] > 0:
+                out[v, i] = np.nan
+                continue
+            misfit_in = (cz2[c] - cz2[c - k_in]) / k_in
+            mean_out = (cq[hi] - cq[lo]) / k_out
+            var_out = (cq2[hi] - cq2[lo]) / k_out - mean_out * mean_out
+            if not var_out >= 0.0:
+                var_out = 0.0
+            contrast = mean_out * mean_out
+            if contrast > 9.0:
+                contrast = 9.0
+            if var_out > 9.0:
+                var_out = 9.0
+            out[v, i] = (contrast - misfit_in - var_out) / 9.0
+    return out
+
+
+def step_scores(profiles: FloatArray, valid: np.ndarray, mu: float, sigma: float, k_in: int, k_out: int,
+                s: int) -> FloatArray:
+    """(n, 2 s + 1) step-fit scores of the region measure, NaN where a window touches an invalid sample.
+
+    profiles, valid: (n, k_in + k_out + 2 s + 1) intensities and their validity, sample ``k_in + s`` on
+    the vertex; mu, sigma: the interior's level and spread (same units as the profiles). In z-units
+    z = (p - mu) / sigma, candidate boundary i (shift i - s) has ``k_in`` samples inside ending at sample
+    c = k_in + i and ``k_out`` outside starting at c + 1; its score is
+    (min(mean_out^2, 9) - mean inside min(z^2, 9) - min(var_out, 9)) / 9. One compiled pass per vertex
+    with running sums.
+    """
+    prof = np.ascontiguousarray(profiles, dtype=np.float64)
+    ok = np.ascontiguousarray(valid, dtype=np.bool_)
+    if prof.shape != ok.shape or prof.ndim != 2 or prof.shape[1] != k_in + k_out + 2 * s + 1:
+        raise ValueError(f"step_scores: profiles {prof.shape} and valid {ok.shape} must be (n, {k_in + k_out + 2 * s + 1})")
+    return _step_scores(prof, ok, float(mu), float(sigma), int(k_in), int(k_out), int(s))  # type: ignore[no-any-return]
