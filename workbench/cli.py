@@ -33,6 +33,7 @@ COMMAND_MODULES = (
     "workbench.meshing.cli",  # mesh (FE meshing, registration, transfer)
     "workbench.inverse.cli",  # inverse
     "workbench.tracking.cli",  # cine track
+    "workbench.pipeline.cli",  # pipeline
     "workbench.acoustics.cli",  # acoustics resonances | synth | helmholtz
     "workbench.sessions.cli",  # session replay | info
 )
@@ -56,6 +57,7 @@ DEMOS = {
     "segmentation": "workbench.app.demo",
     "inverse": "workbench.inverse.demo",
     "acoustics": "workbench.acoustics.demo",
+    "pipeline": "workbench.pipeline.demo",
 }
 
 
