@@ -50,9 +50,11 @@ nav:
   - Results:
       - Segmentation: results/segmentation-record.md
       - Segmentation history: results/segmentation.md
+      - Mandible, hyoid and airway: results/segmentation-structures.md
       - Acoustics: results/acoustics.md
       - Airway of a real head CT: results/airway-ct.md
       - Cine tracking: results/cine-tracking.md
+      - Images to sound, one pipeline: results/pipeline.md
   - Development: development.md
   - Changelog: changelog.md
   - API reference:

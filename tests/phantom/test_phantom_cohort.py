@@ -38,7 +38,10 @@ def test_layout_and_contents(two: Path) -> None:
     assert [s["id"] for s in index["subjects"]] == ["M01", "F01"]
     assert index["subjects"][0] == {"id": "M01", "group": "male", "image": "M01/image.nii.gz",
                                     "labels": "M01/labels.nii.gz", "surface": "M01/tongue.ply",
-                                    "description": "M01/subject.json"}
+                                    "description": "M01/subject.json",
+                                    "labels_mandible": "M01/labels_mandible.nii.gz",
+                                    "labels_hyoid": "M01/labels_hyoid.nii.gz",
+                                    "labels_airway": "M01/labels_airway.nii.gz"}
     entries = load_cohort(two)
     assert [(e.id, e.group) for e in entries] == [("M01", "male"), ("F01", "female")]
     for e in entries:

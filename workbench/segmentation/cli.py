@@ -124,6 +124,12 @@ def cmd_segment(args: argparse.Namespace) -> int:
     from workbench.segmentation.remesh import check_closed_surface
     from workbench.segmentation.source import SourceModel
 
+    structure = getattr(args, "structure", "tongue")
+    if structure != "tongue":
+        return _segment_structure(args, structure)
+    if not args.source_image or not args.source_surface:
+        raise InputError("--source-image and --source-surface are required for the tongue (the other "
+                         "structures start from the generic model's template)", "--source-surface")
     # everything that can be checked is checked before the registration runs
     _resolve_preset(args)
     params = _engine_from_args(args, prior=bool(args.prior))
@@ -194,6 +200,57 @@ def cmd_segment(args: argparse.Namespace) -> int:
         mhd = M.mhd(model.vertices, gv, model.faces, gf)
         d = M.dice(labels, gt_labels)
         print(f"Dice {100 * d:.2f} %  MHD {mhd:.3f} mm")
+    return 0
+
+
+def _segment_structure(args: argparse.Namespace, structure: str) -> int:
+    """``workbench segment --structure mandible|hyoid|airway``: the generic model's template of the
+    structure on the target (:mod:`workbench.segmentation.structures`), the same gestures, the same
+    outputs; the structure's own engine overrides, then the flags given on top."""
+    import numpy as np
+
+    from workbench.imaging.io import read_volume, write_surface, write_volume
+    from workbench.outputs import output_folder
+    from workbench.segmentation import structures as S
+
+    if args.source_image or args.source_surface or args.prior:
+        raise InputError(f"the {structure} starts from the generic model's template: give no --source-image, "
+                         "--source-surface or --prior", "--structure")
+    vals = {f.name: getattr(args, f"engine_{f.name}") for f in fields(EngineParams)
+            if getattr(args, f"engine_{f.name}") is not None}
+    params = S.structure_params(structure, **vals)
+    clicks = _read_clicks(args.clicks) if args.clicks else []
+    surface_name = f"surface.{args.surface_format}"
+    dest = output_folder(args.out, [surface_name, "labels.nii.gz", "session.json"], force=args.force,
+                         command="segment")
+    target = read_volume(args.target)
+    truth = _read_ground_truth(args.ground_truth, target) if args.ground_truth else None
+    t0 = time.perf_counter()
+    res = S.segment_structure(target, structure, clicks, params=params, prealign=args.prealign,
+                              init_iterations=args.init_iterations, deform_iterations=args.deform_iterations,
+                              click_iterations=args.click_iterations)
+    if not np.any(np.asarray(res.labels.data)):
+        raise InputError(f"the segmented {structure} covers no voxel of the target image; nothing written",
+                         args.target)
+    res.model._inputs_desc["target"] = {"path": str(Path(args.target).resolve())}
+    with dest as folder:
+        write_surface(res.vertices, res.faces, folder.file(surface_name))
+        folder.written(surface_name)
+        write_volume(res.labels, folder.file("labels.nii.gz"))
+        folder.written("labels.nii.gz")
+        res.model.save_session(folder.file("session.json"))
+        folder.written("session.json")
+    out = dest.out
+    print(f"{structure}: {res.iterations} iterations in {time.perf_counter() - t0:.2f} s; {len(clicks)} click(s)")
+    print(f"wrote {out / surface_name}, {out / 'labels.nii.gz'}, {out / 'session.json'}")
+    if truth is not None:
+        kind, value = truth
+        from workbench.segmentation.metrics import rasterize
+
+        gt = rasterize(value[0], value[1], target) if kind == "surface" else value
+        surface = (np.asarray(value[0], dtype=float), np.asarray(value[1], dtype=np.int64)) if kind == "surface" else None
+        r = S.score(res.labels, gt, res.vertices, res.faces, surface)
+        print(f"Dice {r['dice']:.2f} %  MHD {r['mhd']:.3f} mm")
     return 0
 
 
@@ -273,28 +330,48 @@ def cmd_protocol(args: argparse.Namespace) -> int:
                            sweep=not args.no_sweep, budget=args.budget, figures_dir=args.figures,
                            sweep_pairs=args.sweep_pairs, curve=not args.no_curve, subjects=args.subjects,
                            prior=not args.no_prior, prior_scope=args.prior_scope,
-                           scheduler=args.dask_scheduler, atlas=args.atlas, pairs_per_group=args.pairs_per_group)
+                           scheduler=args.dask_scheduler, atlas=args.atlas, pairs_per_group=args.pairs_per_group,
+                           structures=args.structures.split(","))
     wall = res.get("wall_seconds")
     took = f" in {wall:.0f} s" if isinstance(wall, (int, float)) and wall == wall else ""
     print(f"{res['runs']} runs ({res['failed']} failed){took}; tables in {res['out']}")
-    if not res["summary"]:
+    tongue_table = bool(res["summary"]) or not res.get("structures_summary")
+    if not res["summary"] and tongue_table:
         print("no completed main runs")
-    print(f"{'group':<8} {'runs':>4}  {'Dice before (%)':>16}  {'MHD before (mm)':>16}  {'Dice after (%)':>15}  "
-          f"{'MHD after (mm)':>15}  clicks")
-    for r in res["summary"]:
-        print(f"{r['group']:<8} {r['runs']:>4}  {r['before_dice_mean']:7.2f} +- {r['before_dice_sd']:4.2f}  "
-              f"{r['before_mhd_mean']:7.2f} +- {r['before_mhd_sd']:4.2f}  {r['after_dice_mean']:6.2f} +- "
-              f"{r['after_dice_sd']:4.2f}  {r['after_mhd_mean']:6.2f} +- {r['after_mhd_sd']:4.2f}  "
-              f"{r['clicks_mean']:.1f}")
+    if tongue_table:
+        _print_tongue_table(res["summary"])
+    if res.get("structures_summary"):
+        print(f"{'structure':<9} {'method':<19} {'runs':>4}  {'Dice before (%)':>16}  {'MHD before (mm)':>16}  "
+              f"{'Dice after (%)':>15}  {'MHD after (mm)':>15}")
+        for r in res["structures_summary"]:
+            print(f"{r['structure']:<9} {r['method']:<19} {r['runs']:>4}  {r['before_dice_mean']:7.2f} +- "
+                  f"{r['before_dice_sd']:5.2f}  {r['before_mhd_mean']:7.2f} +- {r['before_mhd_sd']:5.2f}  "
+                  f"{r['after_dice_mean']:6.2f} +- {r['after_dice_sd']:5.2f}  {r['after_mhd_mean']:6.2f} +- "
+                  f"{r['after_mhd_sd']:5.2f}")
     for p in res["figures"]:
         print(f"figure: {p}")
     return 0
 
 
+def _print_tongue_table(summary: list[dict[str, Any]]) -> None:
+    print(f"{'group':<8} {'runs':>4}  {'Dice before (%)':>16}  {'MHD before (mm)':>16}  {'Dice after (%)':>15}  "
+          f"{'MHD after (mm)':>15}  clicks")
+    for r in summary:
+        print(f"{r['group']:<8} {r['runs']:>4}  {r['before_dice_mean']:7.2f} +- {r['before_dice_sd']:4.2f}  "
+              f"{r['before_mhd_mean']:7.2f} +- {r['before_mhd_sd']:4.2f}  {r['after_dice_mean']:6.2f} +- "
+              f"{r['after_dice_sd']:4.2f}  {r['after_mhd_mean']:6.2f} +- {r['after_mhd_sd']:4.2f}  "
+              f"{r['clicks_mean']:.1f}")
+
+
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser("segment", help="deform a source surface onto a target image (headless)")
-    p.add_argument("--source-image", required=True, help="source volume (NIfTI, DICOM folder, NRRD, MHA)")
-    p.add_argument("--source-surface", required=True, help="source surface (STL, PLY, OBJ), mm")
+    p.add_argument("--source-image", default=None,
+                   help="source volume (NIfTI, DICOM folder, NRRD, MHA); required for the tongue")
+    p.add_argument("--source-surface", default=None, help="source surface (STL, PLY, OBJ), mm; required for the tongue")
+    p.add_argument("--structure", choices=("tongue", "mandible", "hyoid", "airway"), default="tongue",
+                   help="what to segment: the tongue from --source-image/--source-surface, or the mandible, "
+                        "hyoid or airway from the generic model's template (no source needed; the "
+                        "structure's own engine settings, workbench.segmentation.structures) [tongue]")
     p.add_argument("--target", required=True, help="target volume")
     p.add_argument("--out", required=True, help="output folder (surface, labels.nii.gz, session.json); written "
                    "whole or not at all, replacing a previous result only once the new one is complete")
@@ -375,6 +452,10 @@ def register(subparsers: Any) -> None:
                    help="also run the atlas baseline (SimpleITK affine + B-spline) on every main pair")
     q.add_argument("--pairs-per-group", type=int, default=None,
                    help="only this many pairs per group, covering the targets first (a subset run)")
+    q.add_argument("--structures", default="tongue",
+                   help="comma-separated structures to report Dice / MHD for: tongue (the pairs above), mandible, "
+                        "hyoid, airway (one run per subject from the generic model's template; the airway also "
+                        "by its threshold-plus-connectivity baseline) [tongue]")
     q.set_defaults(func=cmd_protocol)
 
 

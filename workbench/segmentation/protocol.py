@@ -505,6 +505,8 @@ def execute(tasks: list[dict[str, Any]], workers: int | None = None,
 def _safe_run(task: dict[str, Any]) -> dict[str, Any]:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
+        if str(task.get("tag", "")).startswith(STRUCTURE_TAG_PREFIXES):
+            return run_structure(task)
         return run_atlas(task) if task.get("tag") == "atlas" else run_one(task)
     except Exception as exc:  # one failed run is reported in the table, it does not stop the protocol
         log.exception("run failed")
@@ -516,7 +518,7 @@ def prepare_cache(tasks: list[dict[str, Any]], workers: int | None, n_vertices: 
                   scheduler: str | None = None) -> None:
     """Remeshes each distinct source surface once (in parallel; with ``scheduler`` on that Dask
     cluster) before the runs."""
-    tasks = [t for t in tasks if t.get("tag") != "atlas"]
+    tasks = [t for t in tasks if t.get("tag") != "atlas" and "surface" in t.get("source", {})]
     surfaces = sorted({t["source"]["surface"] for t in tasks})
     cache = tasks[0].get("cache_dir") if tasks else None
     if not cache:
@@ -725,9 +727,15 @@ def report(out_dir: StrPath, figures_dir: StrPath | None = None) -> dict[str, An
     sw = sweep_summary(results)
     if sw:
         write_csv(sw, out / "sweep.csv", list(sw[0].keys()))
+    per_structure = structures_summary(results)
+    if any(str(r.get("tag", "")).startswith(STRUCTURE_TAG_PREFIXES) for r in results):
+        write_csv(per_structure, out / "structures_summary.csv", list(per_structure[0].keys()))
+    else:
+        per_structure = []
     figs = plot_results(results, Path(figures_dir) if figures_dir else out)
     return {"summary": summary, "atlas_summary": baseline, "sweep": sw, "figures": [str(p) for p in figs],
-            "runs": len(results), "failed": sum("error" in r for r in results), "out": str(out)}
+            "runs": len(results), "failed": sum("error" in r for r in results), "out": str(out),
+            "structures_summary": per_structure}
 
 
 def replot(results_json: StrPath, figures_dir: StrPath) -> list[Path]:
@@ -744,9 +752,13 @@ def run_protocol(cohort_dir: StrPath, out_dir: StrPath, workers: int | None = No
                  progress: Callable[[int, int, float], None] | None = _progress, prior: bool = True,
                  prior_scope: str = "cohort", scheduler: str | None = None, prealign: str | None = None,
                  atlas: bool = False, pairs_per_group: int | None = None,
-                 atlas_options: dict[str, Any] | None = None) -> dict[str, Any]:
+                 atlas_options: dict[str, Any] | None = None,
+                 structures: Iterable[str] = ("tongue",)) -> dict[str, Any]:
     """Plans, runs and reports the protocol; writes runs.csv, summary.csv (and atlas_summary.csv with
-    ``atlas``), sweep.csv, results.json and PNGs. scheduler: a Dask scheduler's address to run on (see
+    ``atlas``), sweep.csv, results.json and PNGs. structures: which structures to report (default the
+    tongue alone, the protocol as it was); the mandible, the hyoid and the airway add one run per subject
+    each (:func:`plan_structures`), the airway its threshold baseline too, tabled per structure in
+    structures_summary.csv (:func:`structures_summary`). scheduler: a Dask scheduler's address to run on (see
     :func:`execute`); prealign, atlas, pairs_per_group, atlas_options: see :func:`plan`.
 
     results.json records the frozen settings (:func:`frozen_settings`) with their SHA-256 and the
@@ -758,9 +770,11 @@ def run_protocol(cohort_dir: StrPath, out_dir: StrPath, workers: int | None = No
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cache = str(out / "cache")
+    names = check_structures(structures)
     tasks = plan(cohort, quick=quick, cache_dir=cache, sweep=sweep, budget=budget, sweep_pairs=sweep_pairs,
                  curve=curve, subjects=subjects, prior=prior, prior_scope=prior_scope, prealign=prealign,
-                 atlas=atlas, pairs_per_group=pairs_per_group, atlas_options=atlas_options)
+                 atlas=atlas, pairs_per_group=pairs_per_group, atlas_options=atlas_options) if "tongue" in names else []
+    tasks += plan_structures(cohort, names, budget=budget, subjects=3 if quick else subjects, curve=curve)
     t0 = time.perf_counter()
     prepare_cache(tasks, workers, scheduler=scheduler)
     results = execute(tasks, workers, progress, journal=out / "runs.jsonl", scheduler=scheduler)
@@ -775,7 +789,14 @@ def run_protocol(cohort_dir: StrPath, out_dir: StrPath, workers: int | None = No
     sw = sweep_summary(results)
     if sw:
         write_csv(sw, out / "sweep.csv", list(sw[0].keys()))
+    per_structure = structures_summary(results) if names != ["tongue"] else []
+    if per_structure:
+        write_csv(per_structure, out / "structures_summary.csv", list(per_structure[0].keys()))
     settings = frozen_settings(prealign)
+    if names != ["tongue"]:
+        from workbench.segmentation.structures import frozen_structure_settings
+
+        settings["structures"] = frozen_structure_settings(names)
     meta = json.loads((cohort / "cohort.json").read_text())
     seed = meta.get("seed")
     (out / "results.json").write_text(json.dumps({
@@ -784,10 +805,145 @@ def run_protocol(cohort_dir: StrPath, out_dir: StrPath, workers: int | None = No
                    "subjects": len(meta.get("subjects", []))},
         "split": "development" if seed == DEVELOPMENT_SEED else "report",
         "runs": results, "summary": summary, "atlas_summary": baseline, "sweep": sw,
+        **({"structures_summary": per_structure} if per_structure else {}),
         "wall_seconds": wall}, indent=1))
     figs = plot_results(results, Path(figures_dir) if figures_dir else out)
     failed = [r for r in results if "error" in r]
     return {"summary": summary, "atlas_summary": baseline, "sweep": sw, "figures": [str(p) for p in figs],
             "runs": len(results), "failed": len(failed), "wall_seconds": wall, "out": str(out),
-            "settings_sha256": settings_sha256(settings),
+            "settings_sha256": settings_sha256(settings), "structures_summary": per_structure,
             "split": "development" if seed == DEVELOPMENT_SEED else "report"}
+
+
+# --- other structures: the mandible, the hyoid and the airway ---------------------------------------------
+#: the tags of the structure runs: "structure:NAME" (the engine from the generic template) and
+#: "baseline:airway" (threshold plus connectivity)
+STRUCTURE_TAG_PREFIXES = ("structure:", "baseline:")
+
+
+def check_structures(structures: Iterable[str] | str) -> list[str]:
+    """The structure names of a ``--structures`` value ("tongue,mandible" or a list), checked, in the
+    order of :data:`~workbench.segmentation.structures.STRUCTURE_NAMES`."""
+    from workbench.segmentation.structures import STRUCTURE_NAMES
+
+    items = structures.split(",") if isinstance(structures, str) else list(structures)
+    names = [str(n).strip() for n in items if str(n).strip()]
+    bad = [n for n in names if n not in STRUCTURE_NAMES]
+    if bad or not names:
+        raise InputError(f"unknown structure(s) {', '.join(bad) or '(none given)'}; choose from "
+                         f"{', '.join(STRUCTURE_NAMES)}", "structures")
+    return [n for n in STRUCTURE_NAMES if n in names]
+
+
+def plan_structures(cohort_dir: StrPath, structures: Iterable[str], budget: int = 10,
+                    subjects: int | None = None, curve: bool = True) -> list[dict[str, Any]]:
+    """One run per subject (the first ``subjects`` of each group) and structure other than the tongue:
+    tag "structure:NAME" (:func:`run_structure`), and for the airway also "baseline:airway". Subjects of
+    a cohort written before the structures were labelled are refused."""
+    from workbench.imaging.phantom import load_cohort
+    from workbench.segmentation.structures import STRUCTURE_ENGINE, TEMPLATE_STRUCTURES
+
+    names = [n for n in structures if n in TEMPLATE_STRUCTURES]
+    if not names:
+        return []
+    entries = load_cohort(cohort_dir)
+    count: dict[str, int] = {}
+    tasks: list[dict[str, Any]] = []
+    for e in entries:
+        count[e.group] = count.get(e.group, 0) + 1
+        if subjects and count[e.group] > subjects:
+            continue
+        for name in names:
+            path = e.structure_labels(name)
+            if path is None:
+                raise InputError(f"subject {e.id} has no {name} label (a cohort written before the structures "
+                                 "were labelled: regenerate it with `workbench phantom cohort`)", str(cohort_dir))
+            target = {"id": e.id, "image": str(e.image), "labels": str(path)}
+            base = {"group": e.group, "source": {"id": f"generic {name}"}, "target": target, "structure": name}
+            tasks.append({**base, "tag": f"structure:{name}", "budget": budget, "curve": curve,
+                          "engine": dict(STRUCTURE_ENGINE[name])})
+            if name == "airway":
+                tasks.append({**base, "tag": "baseline:airway", "budget": 0})
+    return tasks
+
+
+def run_structure(params: dict[str, Any]) -> dict[str, Any]:
+    """One structure run (tags of :func:`plan_structures`): the engine from the generic template, automatic
+    then with the oracle's gestures (its truth: the label's marching-cubes surface), or the airway's
+    threshold baseline. Returns a row with the keys of :func:`run_one`'s (before = automatic, after =
+    after the gestures; MHD against the truth label's surface)."""
+    from workbench.imaging.io import read_volume
+    from workbench.segmentation import structures as S
+    from workbench.segmentation.metrics import rasterize
+    from workbench.segmentation.oracle import Oracle, run_oracle
+
+    t_start = time.perf_counter()
+    name = params["structure"]
+    tgt = params["target"]
+    image = read_volume(tgt["image"])
+    truth = read_volume(tgt["labels"])
+    tv, tf = S.label_surface(truth)
+    row: dict[str, Any] = {"tag": params["tag"], "group": params.get("group", ""),
+                           "source": params["source"].get("id", ""), "target": tgt.get("id", ""),
+                           "structure": name}
+    if params["tag"].startswith("baseline:"):
+        t0 = time.perf_counter()
+        lab = S.airway_baseline(image)
+        r = S.score(lab, truth, truth_surface=(tv, tf))
+        t_auto = time.perf_counter() - t0
+        row.update({"initial_dice": float("nan"), "initial_mhd": float("nan"), "before_dice": r["dice"],
+                    "before_mhd": r["mhd"], "after_dice": r["dice"], "after_mhd": r["mhd"], "clicks": 0,
+                    "auto_seconds": t_auto, "total_seconds": time.perf_counter() - t_start,
+                    "curve_dice": [r["dice"]], "curve_mhd": [r["mhd"]]})
+        return row
+    model = S.structure_model(image, name, S.structure_params(name, **params.get("engine", {})))
+
+    def measure() -> dict[str, float]:
+        return S.score(rasterize(model.vertices, model.faces, image), truth, model.vertices, model.faces, (tv, tf))
+
+    initial = measure()
+    it = S.STRUCTURE_ITERATIONS
+    t0 = time.perf_counter()
+    model.auto_register(init_iterations=it["init_iterations"], deform_iterations=it["deform_iterations"],
+                        prealign=S.STRUCTURE_PREALIGN[name])
+    t_auto = time.perf_counter() - t0
+    before = measure()
+    curve = [before]
+    clicks: list[Any] = []
+    budget = int(params.get("budget", 10))
+    if budget > 0:
+        oracle = Oracle(tv, tf, image, budget=budget)
+        clicks = run_oracle(model, oracle, int(params.get("iterations_per_click",
+                                                          PROTOCOL_ITERATIONS["iterations_per_click"])),
+                            after_click=lambda m, c: curve.append(measure()) if params.get("curve", True) else None)
+        if not params.get("curve", True) and clicks:
+            curve.append(measure())
+    after = curve[-1]
+    row.update({"initial_dice": initial["dice"], "initial_mhd": initial["mhd"], "before_dice": before["dice"],
+                "before_mhd": before["mhd"], "after_dice": after["dice"], "after_mhd": after["mhd"],
+                "clicks": len(clicks), "iterations": model.iteration, "auto_seconds": t_auto,
+                "total_seconds": time.perf_counter() - t_start,
+                "curve_dice": [c["dice"] for c in curve], "curve_mhd": [c["mhd"] for c in curve]})
+    return row
+
+
+def structures_summary(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per structure and method over all groups: the tongue's main runs ("engine", pairs), each
+    other structure's engine runs and the airway's threshold baseline; mean and SD of Dice (%) and MHD
+    (mm) before and after the gestures, and the runs' count."""
+    rows = []
+    tags = [("tongue", "engine", "main")] + [(n, "engine", f"structure:{n}") for n in ("mandible", "hyoid", "airway")]
+    tags.append(("airway", "threshold baseline", "baseline:airway"))
+    for name, method, tag in tags:
+        rs = [r for r in results if r.get("tag") == tag and "error" not in r]
+        if not rs:
+            continue
+        row: dict[str, Any] = {"structure": name, "method": method, "runs": len(rs),
+                               "targets": len({r["target"] for r in rs})}
+        for key in ("before_dice", "before_mhd", "after_dice", "after_mhd"):
+            vals = np.array([r[key] for r in rs], dtype=float)
+            row[f"{key}_mean"] = float(vals.mean())
+            row[f"{key}_sd"] = float(vals.std(ddof=1)) if len(vals) > 1 else 0.0
+        row["clicks_mean"] = float(np.mean([r["clicks"] for r in rs]))
+        rows.append(row)
+    return rows

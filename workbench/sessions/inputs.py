@@ -18,6 +18,8 @@ from workbench.sessions.format import InputRecord
 GENERATORS: dict[str, str] = {
     "blob_pair": "workbench.segmentation.synthetic:blob_pair_member",
     "phantom_subject": "workbench.imaging.phantom:generate_subject",
+    "structure_template": "workbench.segmentation.structures:template",
+    "structure_template_image": "workbench.segmentation.structures:template_image_of",
 }
 
 

@@ -5,6 +5,8 @@ Layout of ``out_dir`` (see ``notes: CONTRACTS``)::
     cohort.json            {"format": "workbench.cohort", "version": 1, "seed": S, "subjects": [...]}
     M01/image.nii.gz       isotropic reconstruction, float32
     M01/labels.nii.gz      uint8, 1 = tongue
+    M01/labels_mandible.nii.gz, labels_hyoid.nii.gz, labels_airway.nii.gz
+                           uint8, 1 = that structure (cohorts written before these labels lack them)
     M01/tongue.ply         watertight ground-truth surface (mm, outward normals)
     M01/subject.json       the subject's parameters and facts
     ...
@@ -25,13 +27,14 @@ import logging
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
 
 from workbench.errors import FormatError, InputError
+from workbench.imaging.phantom.structures import STRUCTURES
 from workbench.imaging.phantom.subject import (
     DEFAULT_FOV_MM,
     GENERATOR_VERSION,
@@ -51,7 +54,9 @@ COHORT_VERSION = 1
 
 @dataclass(frozen=True)
 class CohortEntry:
-    """One subject of a cohort on disk (paths resolved)."""
+    """One subject of a cohort on disk (paths resolved). ``structures``: (name, label map path) pairs of
+    the other labelled structures (:data:`~workbench.imaging.phantom.structures.STRUCTURES`); empty for a
+    cohort written before they were labelled."""
 
     id: str
     group: str
@@ -59,9 +64,16 @@ class CohortEntry:
     labels: Path
     surface: Path
     description: Path
+    structures: tuple[tuple[str, Path], ...] = field(default=())
 
     def load_description(self) -> dict[str, Any]:
         return json.loads(self.description.read_text())
+
+    def structure_labels(self, name: str) -> Path | None:
+        """The label map of structure ``name`` ("tongue" gives ``labels``); None when not written."""
+        if name == "tongue":
+            return self.labels
+        return dict(self.structures).get(name)
 
 
 def subject_ids(n_subjects: int) -> list[tuple[str, str]]:
@@ -126,8 +138,17 @@ def _write_json(obj: Any, path: Path) -> None:
     path.write_text(json.dumps(obj, indent=1, sort_keys=False) + "\n")
 
 
-def write_subject(subject: PhantomSubject, folder: Path, tissues: bool = False) -> dict[str, str]:
-    """Writes one subject's files into ``folder`` (created); returns its cohort.json entry (relative paths)."""
+def structure_file(name: str) -> str:
+    """File name of a structure's label map in a subject folder ("labels_mandible.nii.gz")."""
+    return "labels.nii.gz" if name == "tongue" else f"labels_{name}.nii.gz"
+
+
+def write_subject(subject: PhantomSubject, folder: Path, tissues: bool = False,
+                  structures: bool = False) -> dict[str, str]:
+    """Writes one subject's files into ``folder`` (created); returns its cohort.json entry (relative paths).
+
+    structures: also the label maps of the mandible, the hyoid and the airway (:func:`structure_file`;
+    entry keys "labels_mandible", ...)."""
     folder.mkdir(parents=True, exist_ok=True)
     save_volume(subject.image, folder / "image.nii.gz")
     save_volume(subject.labels, folder / "labels.nii.gz")
@@ -140,13 +161,18 @@ def write_subject(subject: PhantomSubject, folder: Path, tissues: bool = False) 
              "surface": f"{sid}/tongue.ply", "description": f"{sid}/subject.json"}
     if tissues:
         entry["tissues"] = f"{sid}/tissues.nii.gz"
+    if structures:
+        for name in STRUCTURES:
+            if name in subject.structures:
+                save_volume(subject.structures[name], folder / structure_file(name))
+                entry[f"labels_{name}"] = f"{sid}/{structure_file(name)}"
     return entry
 
 
 def _make_subject(args: tuple[str, str, str, int, dict[str, Any], bool]) -> dict[str, str]:
     tmp, sid, group, seed, options, tissues = args
     subject = generate_subject(sid, group, seed, **options)
-    return write_subject(subject, Path(tmp) / sid, tissues)
+    return write_subject(subject, Path(tmp) / sid, tissues, structures=True)
 
 
 # --- cohort -----------------------------------------------------------------------------------------
@@ -214,7 +240,8 @@ def write_cohort(out_dir: StrPath, n_subjects: int = 18, seed: int = 0, workers:
 
     workers: processes (default: the machine's CPU count, at most n_subjects; 1 = in this process).
     spacing, fov_mm, recon_iterations: see :func:`generate_subject`. tissues: also write each subject's
-    tissue map (tissues.nii.gz). hard: the hard cohort (no shared frame, own fields of view, some single
+    tissue map (tissues.nii.gz). Each subject also gets the label maps of the mandible, the hyoid and
+    the airway (labels_mandible.nii.gz, ...; :mod:`workbench.imaging.phantom.structures`). hard: the hard cohort (no shared frame, own fields of view, some single
     anisotropic stacks, some T1-like; see :func:`generate_subject`), recorded in cohort.json. An existing
     cohort at ``out_dir`` is replaced only once the new one is complete (see :mod:`workbench.outputs` for
     the swap); a folder holding files a cohort run did not write is refused unless ``force``. Temporary
@@ -282,12 +309,14 @@ def load_cohort(cohort_dir: StrPath) -> list[CohortEntry]:
     entries = []
     for s in data.get("subjects", []):
         try:
+            extra = tuple((name, folder / s[f"labels_{name}"]) for name in STRUCTURES
+                          if isinstance(s.get(f"labels_{name}"), str))
             e = CohortEntry(id=str(s["id"]), group=str(s["group"]), image=folder / s["image"],
                             labels=folder / s["labels"], surface=folder / s["surface"],
-                            description=folder / s["description"])
+                            description=folder / s["description"], structures=extra)
         except (KeyError, TypeError) as exc:
             raise FormatError(f"subject entry {s!r} lacks {exc}", index) from None
-        for p in (e.image, e.labels, e.surface, e.description):
+        for p in (e.image, e.labels, e.surface, e.description, *(q for _, q in e.structures)):
             if not p.is_file():
                 raise InputError(f"subject {e.id}: missing file {p.name}", p)
         entries.append(e)
@@ -323,5 +352,5 @@ def read_nifti(path: Path) -> Volume:
     return Volume(data, img.affine, {"source_format": "nifti"})
 
 
-__all__ = ["CohortEntry", "cohort_entry", "load_cohort", "read_nifti", "save_volume", "subject_ids",
+__all__ = ["CohortEntry", "cohort_entry", "load_cohort", "read_nifti", "save_volume", "structure_file", "subject_ids",
            "subject_seed", "write_cohort"]

@@ -12,6 +12,7 @@ from workbench.imaging.phantom import render
 from workbench.imaging.phantom.anatomy import TISSUE_CODES, Oropharynx
 from workbench.imaging.phantom.params import SubjectParameters, sample_parameters
 from workbench.imaging.phantom.sdf import rotation_x, rotation_y, rotation_z
+from workbench.imaging.phantom.structures import DEFINITIONS, STRUCTURES, structure_labels
 from workbench.imaging.phantom.surface import surface_from_sdf
 from workbench.imaging.volume import Volume
 
@@ -38,6 +39,9 @@ class PhantomSubject:
     float64 world mm and tongue_faces (m, 3) int64: watertight ground-truth surface with outward normals;
     stacks: the three simulated acquisitions (sagittal, coronal, axial; a single-stack subject of the hard
     cohort: its one stack, which is also ``image``) as volumes with 3 mm spacing along their slice axis; description: JSON-serialisable parameters and facts.
+    structures: the label maps of the mandible, the hyoid and the airway
+    (:data:`~workbench.imaging.phantom.structures.STRUCTURES`), uint8 Volumes on the labels' grid, 1 = the
+    structure (:mod:`workbench.imaging.phantom.structures`).
     """
 
     subject_id: str
@@ -51,6 +55,7 @@ class PhantomSubject:
     stacks: list[Volume]
     params: SubjectParameters
     description: dict[str, Any] = field(default_factory=dict)
+    structures: dict[str, Volume] = field(default_factory=dict)
 
 
 def pose_of(params: SubjectParameters) -> render.Pose:
@@ -118,6 +123,7 @@ def generate_subject(subject_id: str, group: str, seed: int, *, spacing: float =
     labels[painted.tongue_box] = painted.tongue_sdf < 0
     verts, faces = _tongue_surface(oro, pose, grid, painted, surface_factor)
     tissue_map = painted.tissues
+    others = structure_labels(oro, tissue_map, grid.origin, grid.spacing, pose.rotation, pose.translation)
     affine = grid.affine
     if single is None:
         image = render.reconstruct(stacks, grid.shape, recon_iterations)
@@ -128,6 +134,8 @@ def generate_subject(subject_id: str, group: str, seed: int, *, spacing: float =
         labels = (render.slab_average(labels, single, st.centres, st.thickness_vox) >= 0.5).astype(np.uint8)
         nearest = np.clip(np.round(st.centres).astype(np.intp), 0, grid.shape[single] - 1)
         tissue_map = np.ascontiguousarray(np.take(tissue_map, nearest, axis=single))
+        others = {k: (render.slab_average(v, single, st.centres, st.thickness_vox) >= 0.5).astype(np.uint8)
+                  for k, v in others.items()}
     # quantised to 1/16 of a scanner unit (far below the noise): the files compress twice as well
     image = (np.round(image * 16.0) / 16.0).astype(np.float32)
 
@@ -152,6 +160,8 @@ def generate_subject(subject_id: str, group: str, seed: int, *, spacing: float =
                                                          "slice_thickness_mm": SLICE_THICKNESS_MM})
                 for s, name in zip(stacks, [STACK_NAMES[a] for a in axes_acquired])],
         params=params, description=desc,
+        structures={k: Volume(others[k], affine.copy(), {**meta, "kind": "labels", "labels": {"1": k},
+                                                        "definition": DEFINITIONS[k]}) for k in STRUCTURES},
     )
 
 
