@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import threading
 import time
 from concurrent.futures import Future
@@ -82,6 +83,21 @@ PARAMS = (
     ParamSpec("prior_outlier_mm", "Leak distance (mm)", "With a prior: surface farther than this outside "
               "the prior's fit is treated as a leak into a neighbour and pulled back (0 = off).", 0.5),
 )
+
+
+def input_bounds(params: Any, name: str) -> tuple[float | None, float | None, str]:
+    """(lowest, highest, the rule in words) an input of parameter ``name`` offers, from the bounds its
+    field declares (:func:`workbench.segmentation.params.bounds_text`); an open bound is offered as the
+    closed one and the engine refuses the value itself with its reason. (None, None, "") for fields
+    without declared bounds."""
+    from workbench.segmentation.params import bounds_text
+
+    meta = next((f.metadata for f in dataclasses.fields(params) if f.name == name), None)
+    if not meta:
+        return None, None, ""
+    lo = meta.get("ge", meta.get("gt"))
+    hi = meta.get("le", meta.get("lt"))
+    return (None if lo is None else float(lo)), (None if hi is None else float(hi)), bounds_text(meta)
 
 
 class SegmentPanel(PanelActions):
@@ -286,12 +302,16 @@ class SegmentPanel(PanelActions):
             value = getattr(params, spec.name)
             if value is None or isinstance(value, bool):
                 continue
+            lo, hi, rule = input_bounds(params, spec.name)
+            hint = f"{spec.hint} ({rule})" if rule else spec.hint
             with self.main_params if spec.main else self.advanced_params:
                 h: viser.GuiNumberHandle[Any]
                 if isinstance(value, int):
-                    h = gui.add_number(spec.label, int(value), step=int(spec.step), min=0, hint=spec.hint)
+                    h = gui.add_number(spec.label, int(value), step=int(spec.step),
+                                       min=None if lo is None else math.ceil(lo),
+                                       max=None if hi is None else math.floor(hi), hint=hint)
                 else:
-                    h = gui.add_number(spec.label, float(value), step=float(spec.step), min=0.0, hint=spec.hint)
+                    h = gui.add_number(spec.label, float(value), step=float(spec.step), min=lo, max=hi, hint=hint)
             h.on_update(self._param_callback(spec.name))
             self.param_inputs[spec.name] = h
         self.param_hint.visible = False
