@@ -72,6 +72,15 @@ class LoadPanel(PanelActions):
         self.upload_target.on_upload(self._action(
             lambda: self.load_target_upload(self.upload_target.value.name, self.upload_target.value.content),
             "reading the uploaded image"))
+        gui.add_markdown("**Target from thick-slice stacks**")
+        self.stack_paths = gui.add_text(
+            "Stacks", initial_value="",
+            hint="Two or three stacks of thick slices of one scan (e.g. sagittal, coronal, axial), their paths "
+                 "separated by commas: rebuilt into one isotropic volume (iterative back-projection, each stack "
+                 "rigidly corrected onto the others).")
+        self.reconstruct_button = gui.add_button("Reconstruct and load target")
+        self.reconstruct_button.on_click(self._action(lambda: self.load_target_stacks(self.stack_paths.value),
+                                                      "rebuilding one volume from the stacks"))
         gui.add_markdown("**Source model** (image + surface)")
         self.source_image_path = gui.add_text("Source image", initial_value="")
         self.source_surface_path = gui.add_text("Source surface", initial_value="",
@@ -170,6 +179,26 @@ class LoadPanel(PanelActions):
         p = Path(path).expanduser()
         volume = loading.read_volume_path(p)
         self.app.state.set_target(volume, name=p.name, origin={"path": str(p.resolve())})
+        self._maybe_build()
+
+    def load_target_stacks(self, paths: str, iterations: int = 5) -> None:
+        """Rebuild one isotropic target from thick-slice stacks (``paths``: comma-separated files or DICOM
+        folders; :func:`workbench.imaging.reconstruct.reconstruct_stacks`), keep it as NIfTI in the work
+        folder for sessions, and load it. Progress is shown in the tab."""
+        from workbench.imaging.reconstruct import reconstruct_stacks
+
+        parts = [q.strip() for q in str(paths).replace(";", ",").split(",") if q.strip()]
+        if len(parts) < 2:
+            raise WorkbenchError("give the paths of at least two stacks, separated by commas")
+        stacks = [loading.read_volume_path(Path(q).expanduser()) for q in parts]
+        rec = reconstruct_stacks(stacks, iterations=iterations,
+                                 progress=lambda what, f: self.say(f"Rebuilding the target: {what} ({100 * f:.0f} %)"))
+        kept = loading.keep_volume(rec.volume, self.app.work_dir / "uploads", "target-reconstructed")
+        name = f"{len(stacks)} stacks rebuilt"
+        self.app.state.set_target(rec.volume, name=name, origin={"path": str(kept)})
+        moved = max(c["translation_mm"] for c in rec.correction_summary())
+        self.say(f"Target rebuilt from {len(stacks)} stacks: {rec.volume.shape} voxels of "
+                 f"{float(np.min(rec.volume.spacing)):.3g} mm (largest stack correction {moved:.2f} mm).")
         self._maybe_build()
 
     def load_target_upload(self, name: str, content: bytes) -> None:
