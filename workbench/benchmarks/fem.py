@@ -9,7 +9,11 @@ With the ArtiSynth data it also times the cross-checked static cases of the impo
 (attachments fixed, Mooney-Rivlin C10 1037 Pa, C20 486 Pa, kappa 100 C10, quadratic bulk term, mean
 dilatation) under gravity and under 20 g along the +x axis of ArtiSynth's frame (the model's -y, posterior,
 in RAS), and the coupled tongue-jaw-hyoid model at h = 10 ms, each figure printed next to its target;
-``--json PATH`` writes the figures.
+``--json PATH`` writes the figures; ``--only dynamics`` (or ``static``) runs one part.
+
+Each dynamics case also prints where a step's time goes (``_Breakdown``): the element kernel, the rest
+of the force model, the step matrix, the joints' rows, factorisations, solves and the state update,
+in CPU and wall milliseconds per step (exclusive: a part's time excludes the parts it calls).
 """
 
 from __future__ import annotations
@@ -30,7 +34,14 @@ from workbench.fem.actuators import BlemkerFibre
 from workbench.fem.materials import MooneyRivlin
 from workbench.fem.mesh import Mesh
 from workbench.fem.model import FEModel
-from workbench.fem.solvers import forward_simulate, implicit_step, implicit_step_stats, static_solve, step
+from workbench.fem.solvers import (
+    forward_simulate,
+    implicit_step,
+    implicit_step_stats,
+    static_solve,
+    step,
+    step_solver,
+)
 from workbench.fem.structured import structured_hex_mesh
 
 GEOMETRY = artisynth_dir() / "models" / "tongue3d" / "geometry"
@@ -182,6 +193,99 @@ def _artisynth_static(repeats: int) -> dict[str, dict[str, object]]:
     return out
 
 
+class _Breakdown:
+    """Exclusive CPU and wall time of the parts of a step, by wrapping the functions that do them.
+
+    ``with _Breakdown() as b: ...`` wraps them for the block (and restores them after); ``b.parts``
+    maps a label to [CPU s, wall s, calls]. A part's time excludes the time of wrapped calls inside it.
+    """
+
+    PARTS = (
+        ("workbench.fem.assembly", "Assembler", "evaluate", "element forces and tangents (compiled kernel, CSR scatter)"),
+        ("workbench.fem.model", "FEModel", "evaluate", "rest of the force model (reduction, muscles, bodies)"),
+        ("workbench.fem.solvers", None, "_step_matrix", "step matrix"),
+        ("workbench.fem.solvers", None, "_constraint_rows", "joint rows"),
+        ("workbench.fem.solvers", None, "factorize", "factorisation (cholespy, else SuperLU)"),
+        ("workbench.fem.solvers", None, "solve_constrained", "solves (CG on the kept factors, joints)"),
+        ("workbench.fem.model", "FEModel", "velocity_forces", "state update and inversion check"),
+        ("workbench.fem.model", "FEModel", "displaced", "state update and inversion check"),
+        ("workbench.fem.model", "FEModel", "check_inversion", "state update and inversion check"),
+    )
+
+    def __init__(self) -> None:
+        self.parts: dict[str, list[float]] = {}
+        self._stack: list[list[float]] = []
+        self._saved: list[tuple[object, str, object]] = []
+
+    def __enter__(self) -> _Breakdown:
+        import importlib
+
+        for module, cls, name, label in self.PARTS:
+            owner = importlib.import_module(module)
+            owner = getattr(owner, cls) if cls else owner
+            fn = owner.__dict__[name] if cls else getattr(owner, name)
+            self._saved.append((owner, name, fn))
+            setattr(owner, name, self._wrap(fn, label))
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for owner, name, fn in reversed(self._saved):
+            setattr(owner, name, fn)
+        self._saved.clear()
+
+    def _wrap(self, fn: Callable[..., object], label: str) -> Callable[..., object]:
+        def timed(*args: object, **kwargs: object) -> object:
+            c0, t0 = time.process_time(), time.perf_counter()
+            self._stack.append([0.0, 0.0])
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                dc, dw = time.process_time() - c0, time.perf_counter() - t0
+                inner = self._stack.pop()
+                part = self.parts.setdefault(label, [0.0, 0.0, 0.0])
+                part[0] += dc - inner[0]
+                part[1] += dw - inner[1]
+                part[2] += 1
+                if self._stack:
+                    self._stack[-1][0] += dc
+                    self._stack[-1][1] += dw
+
+        return timed
+
+
+def _breakdown(make: Callable[[], tuple[FEModel, dict[str, float]]], method: str, n: int,
+               h: float) -> dict[str, object]:
+    """Times n steps of ``method`` part by part (after one untimed step); prints and returns ms per step."""
+    model, ctl = make()
+    _one_step(model, ctl, method, h)
+    with _Breakdown() as b:
+        c0, t0 = time.process_time(), time.perf_counter()
+        for _ in range(n):
+            _one_step(model, ctl, method, h)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+    parts = {k: {"cpu_ms_per_step": 1000 * v[0] / n, "wall_ms_per_step": 1000 * v[1] / n, "calls_per_step": v[2] / n}
+             for k, v in sorted(b.parts.items(), key=lambda kv: -kv[1][0])}
+    rest_c = cpu - sum(v[0] for v in b.parts.values())
+    rest_w = wall - sum(v[1] for v in b.parts.values())
+    parts["other (Python glue)"] = {"cpu_ms_per_step": 1000 * rest_c / n, "wall_ms_per_step": 1000 * rest_w / n,
+                                    "calls_per_step": 1.0}
+    print(f"  where a {method} step's time goes ({n} steps; {1000 * cpu / n:.1f} ms CPU, {1000 * wall / n:.1f} ms "
+          "wall per step, timers included):")
+    for k, v in parts.items():
+        share = v["cpu_ms_per_step"] / max(1000 * cpu / n, 1e-12)
+        print(f"    {k:58s} {v['cpu_ms_per_step']:6.1f} ms CPU {v['wall_ms_per_step']:7.1f} ms wall "
+              f"({100 * share:3.0f} % of CPU; {v['calls_per_step']:.2f} calls)")
+    out: dict[str, object] = {"steps": n, "cpu_ms_per_step": 1000 * cpu / n, "wall_ms_per_step": 1000 * wall / n,
+                              "parts": parts}
+    if method == "linearised":
+        sv = step_solver(model)
+        out.update({"factorisations_per_step": sv.factorizations / (n + 1),
+                    "cg_iterations_per_step": sv.iterations / (n + 1)})
+        print(f"    kept factorisation: {sv.factorizations / (n + 1):.2f} factorisations and "
+              f"{sv.iterations / (n + 1):.1f} CG iterations per step")
+    return out
+
+
 def _timed_steps(make: Callable[[], tuple[FEModel, dict[str, float]]], method: str, n: int, h: float,
                  repeats: int) -> tuple[list[float], list[float], FEModel, np.ndarray]:
     """Runs n steps of ``method`` ("linearised" or "implicit") on fresh models ``repeats`` times, after
@@ -212,9 +316,10 @@ def _one_step(model: FEModel, ctl: dict[str, float], method: str, h: float) -> N
 
 
 def _dynamics(label: str, make: Callable[[], tuple[FEModel, dict[str, float]]], goal: float, repeats: int,
-              duration: float, h: float, check_steps: int) -> dict[str, object]:
+              duration: float, h: float, check_steps: int, breakdown_steps: int = 20) -> dict[str, object]:
     """Times the linearised and the implicit (chord) steps over ``duration``; the chord run's nodes
-    against Newton's method on the same equations over the first ``check_steps`` steps."""
+    against Newton's method on the same equations over the first ``check_steps`` steps; then the
+    time of each part of both steps over ``breakdown_steps`` steps (0: none)."""
     n = int(round(duration / h))
     out: dict[str, object] = {"goal_real_time_factor": goal, "steps": n}
     for method in ("linearised", "implicit"):
@@ -239,10 +344,12 @@ def _dynamics(label: str, make: Callable[[], tuple[FEModel, dict[str, float]]], 
               f"{1000 * w / n:.1f} ms per step wall ({duration / w:.2f}x real time) [goal >= {goal:g}x], "
               f"{1000 * c / n:.1f} ms per step CPU ({duration / c:.2f}x){extra}")
         out[method] = fig
+    if breakdown_steps:
+        out["breakdown"] = {m: _breakdown(make, m, min(breakdown_steps, n), h) for m in ("linearised", "implicit")}
     return out
 
 
-def _artisynth_coupled(repeats: int, duration: float, h: float) -> dict[str, object]:
+def _artisynth_coupled(repeats: int, duration: float, h: float, breakdown_steps: int = 20) -> dict[str, object]:
     from workbench.anatomy.artisynth import import_artisynth
     from workbench.anatomy.build import build_fe
 
@@ -252,7 +359,8 @@ def _artisynth_coupled(repeats: int, duration: float, h: float) -> dict[str, obj
         fe, _ = build_fe(tj, bones="coupled")
         return fe, ({"jaw_openers": 0.05} if "jaw_openers" in fe.control_names else {})
 
-    return _dynamics("coupled tongue-jaw-hyoid (ArtiSynth import)", make, 1.0, repeats, duration, h, 10)
+    return _dynamics("coupled tongue-jaw-hyoid (ArtiSynth import)", make, 1.0, repeats, duration, h, 10,
+                     breakdown_steps)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -263,6 +371,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--figures", nargs="?", const=str(figures_dir("fem")), default=None,
                     help="also write the README figures (PNG) to this folder and exit")
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    ap.add_argument("--only", choices=("all", "static", "dynamics"), default="all",
+                    help="run only the static cases or only the dynamics (default: all)")
+    ap.add_argument("--breakdown-steps", type=int, default=20,
+                    help="steps timed part by part per dynamics case and step method (0: no breakdown)")
     args = ap.parse_args(list(argv or []))
     if args.figures:
         for path in make_figures(Path(args.figures)):
@@ -270,15 +382,32 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     results: dict[str, object] = {"command": "workbench bench fem " + " ".join(list(argv or [])),
                                   "cpu_count": os.cpu_count()}
-    if (GEOMETRY / "tongue.node").is_file():
+    static, dynamics = args.only in ("all", "static"), args.only in ("all", "dynamics")
+    if static and (GEOMETRY / "tongue.node").is_file():
         results["artisynth_static"] = _artisynth_static(args.repeats)
     mesh, fixed, what = tongue_mesh()
     print(f"mesh: {what}: {mesh.n_nodes} nodes, {mesh.n_elements} hex, {len(fixed)} fixed nodes, "
           f"{3 * (mesh.n_nodes - len(fixed))} free dofs")
     warm = build(mesh, fixed)
     static_solve(warm, {"GG": 0.01})  # compiles the element kernel once
+    if static:
+        _static_gg(mesh, fixed, args.repeats)
+    if dynamics:
+        _all_dynamics(mesh, fixed, args, results)
+    load = os.getloadavg()[0]
+    print(f"load average during the run: {load:.1f} on {os.cpu_count()} cores")
+    results["load_average"] = load
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(results, indent=1) + "\n")
+        sys.stdout.write(f"wrote {args.json}\n")
+    return 0
+
+
+def _static_gg(mesh: Mesh, fixed: np.ndarray, repeats: int) -> None:
+    """Times the static equilibrium of the benchmark tongue under 10 % GG (printed only)."""
     ts, cs, its, disp = [], [], [], []
-    for _ in range(args.repeats):
+    for _ in range(repeats):
         model = build(mesh, fixed)
         t0, c0 = time.perf_counter(), time.process_time()
         r = static_solve(model, {"GG": 0.1})
@@ -287,12 +416,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         its.append(r.iterations)
         disp.append(float(np.linalg.norm(model.state.x - mesh.nodes, axis=1).max()))
     print(f"static equilibrium, 10 % GG: median {statistics.median(ts):.3f} s wall, {statistics.median(cs):.3f} s CPU "
-          f"over {args.repeats} runs ({its[0]} Newton iterations, max displacement {1000 * disp[0]:.2f} mm; "
+          f"over {repeats} runs ({its[0]} Newton iterations, max displacement {1000 * disp[0]:.2f} mm; "
           "goal <= 3 s, aim 1 s)")
+
+
+def _all_dynamics(mesh: Mesh, fixed: np.ndarray, args: argparse.Namespace, results: dict[str, object]) -> None:
+    """The tongue-alone and coupled dynamics figures into ``results``."""
     def make() -> tuple[FEModel, dict[str, float]]:
         return build(mesh, fixed), {"GG": 0.1}
 
-    results["tongue_alone_dynamics"] = _dynamics("tongue alone", make, 2.0, args.repeats, args.duration, args.h, 10)
+    results["tongue_alone_dynamics"] = _dynamics("tongue alone", make, 2.0, args.repeats, args.duration, args.h, 10,
+                                                 args.breakdown_steps)
     n = int(round(args.duration / args.h))
     ref_nodes = forward_simulate(build(mesh, fixed), {"GG": 0.1}, args.duration, h=args.h).nodes
     # lagged tangent: the step matrix is refactorised every 10 steps only
@@ -305,19 +439,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         cpus.append(time.process_time() - c0)
         diffs.append(float(np.linalg.norm(traj.nodes - ref_nodes, axis=2).max()))
     w, c = statistics.median(walls), statistics.median(cpus)
-    print(f"  with tangent_interval=10 (lagged step matrix): {1000 * w / n:.1f} ms per step wall "
-          f"({args.duration / w:.2f}x real time), {1000 * c / n:.1f} ms CPU ({args.duration / c:.2f}x); nodes differ "
-          f"from the per-step tangent run by at most {1e6 * diffs[0]:.1f} um over the run")
+    motion = float(np.linalg.norm(ref_nodes - ref_nodes[0], axis=2).max())
+    print(f"  with tangent_interval=10 (lagged step matrix, an approximation, not the default): {1000 * w / n:.1f} ms "
+          f"per step wall ({args.duration / w:.2f}x real time), {1000 * c / n:.1f} ms CPU ({args.duration / c:.2f}x); "
+          f"nodes differ from the per-step tangent run by at most {1e6 * diffs[0]:.1f} um over the run, "
+          f"{100 * diffs[0] / motion:.1f} % of the largest node motion ({1000 * motion:.2f} mm)")
     results["tongue_alone_lagged_tangent_interval_10"] = {
         "ms_per_step": 1000 * w / n, "real_time_factor": args.duration / w, "cpu_ms_per_step": 1000 * c / n,
-        "max_node_difference_um": 1e6 * diffs[0], "walls_s": walls}
+        "max_node_difference_um": 1e6 * diffs[0], "max_node_motion_mm": 1000 * motion,
+        "difference_relative_to_motion": diffs[0] / motion, "walls_s": walls}
     if (GEOMETRY / "tongue.node").is_file():
-        results["coupled_dynamics"] = _artisynth_coupled(args.repeats, args.duration, args.h)
-    load = os.getloadavg()[0]
-    print(f"load average during the run: {load:.1f} on {os.cpu_count()} cores")
-    results["load_average"] = load
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(results, indent=1) + "\n")
-        sys.stdout.write(f"wrote {args.json}\n")
-    return 0
+        results["coupled_dynamics"] = _artisynth_coupled(args.repeats, args.duration, args.h, args.breakdown_steps)

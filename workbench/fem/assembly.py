@@ -102,6 +102,10 @@ class Assembler:
                                             det * rule.weights, dofs))
         self._build_pattern()
         self._fibre_cache: dict[tuple, tuple] = {}
+        #: threads of the element kernel (numba). 1 runs it serially: on the 740-hex tongue a serial
+        #: tangent took 11 ms of CPU and 16 ms of wall time against 16 and 24 ms on 2 threads (the start-up
+        #: of the parallel region), on the shared 2-core machine; 0 uses numba's thread count.
+        self.threads = 1
 
     def _build_pattern(self) -> None:
         nd = 3 * self.n_nodes
@@ -206,11 +210,11 @@ class Assembler:
             # with several blocks and the projection, each block's tangent is kept apart: a block with
             # no indefinite element matrix leaves data_psd untouched and adds its tangent there later
             part = np.zeros(self.nnz) if psd and need_tangent and len(self.blocks) > 1 else data
-            # a force evaluation is cheap next to thread start-up on a shared machine: one thread
+            # a force evaluation is cheap next to thread start-up on a shared machine: always one thread
             en, bad, nproj = element_kernel(x, b.conn, b.G, b.wJ, np.ascontiguousarray(coef[el]), kappa[el],
                                             bulk_log[el], mode, fptr, fidx, fdir, fpar,
                                             need_tangent, b.dofs, b.scatter, grad, part, th, vol, dvol, data_psd,
-                                            get_num_threads() if need_tangent else 1)
+                                            (self.threads or get_num_threads()) if need_tangent else 1)
             if bad >= 0:
                 raise InvertedElementError(el[bad:bad + 1])
             if part is not data:

@@ -80,12 +80,22 @@ def _element_range(e_start: int, e_stop: int, x: np.ndarray, conn: np.ndarray, G
     (families, 8) = [activation, sigma_max, lambda_opt, r_star, p1, p2, p3, p4]. With bulk_mode 1 or 3 the
     current element volumes go to vol_out (m,) m^3 and their gradients to dvol_out (m, 3k) m^2. Returns
     the first element with a non-positive Jacobian, or -1.
+
+    Per quadrature point the tangent is formed as the first elasticity tensor
+    ``A_iJkL = F_iI C_IJKL F_kK + delta_ik S_JL`` (3, 3, 3, 3), weighted, and contracted with the
+    reference gradients, ``K_(ai)(bk) = G_aJ A_iJkL G_bL``, on the node blocks b >= a (the others by
+    symmetry); the element's nodes are gathered once.
     """
     q, k = G.shape[1], G.shape[2]
     nk = 3 * k
     maxfam = 1
     for e in range(e_start, e_stop):
         maxfam = max(maxfam, fptr[e + 1] - fptr[e])
+    voigt = np.empty((3, 3), np.int64)
+    for c in range(6):
+        voigt[_VI[c], _VJ[c]] = c
+        voigt[_VJ[c], _VI[c]] = c
+    xe = np.empty((k, 3))
     fe = np.zeros(nk)
     Ke = np.zeros((nk, nk))
     Kv = np.zeros((nk, nk))
@@ -94,14 +104,16 @@ def _element_range(e_start: int, e_stop: int, x: np.ndarray, conn: np.ndarray, G
     Ci = np.empty((3, 3))
     Fi = np.empty((3, 3))
     S = np.empty((3, 3))
+    P = np.empty((3, 3))
     dv = np.empty((3, 6))
     psi = np.empty(3)
     psi2 = np.empty((3, 3))
     famw = np.empty((maxfam, 3))
     famv = np.empty((maxfam, 6))
     D = np.empty((6, 6))
-    B = np.empty((6, nk))
-    DB = np.empty((6, nk))
+    X4 = np.empty((3, 3, 3, 3))
+    A4 = np.empty((3, 3, 3, 3))
+    T = np.empty((k, 3, 3, 3))
     dV = np.empty(nk)
     g = np.empty((k, 3))
     for e in range(e_start, e_stop):
@@ -109,20 +121,27 @@ def _element_range(e_start: int, e_stop: int, x: np.ndarray, conn: np.ndarray, G
         V0 = 0.0
         Ee = 0.0
         nf = fptr[e + 1] - fptr[e]
+        for a in range(k):
+            n_ = conn[e, a]
+            for i in range(3):
+                xe[a, i] = x[n_, i]
         for a in range(nk):
             fe[a] = 0.0
             dV[a] = 0.0
-            for b in range(nk):
-                Ke[a, b] = 0.0
-                Kv[a, b] = 0.0
+        if need_tangent:
+            for a in range(nk):
+                for b in range(nk):
+                    Ke[a, b] = 0.0
+                    Kv[a, b] = 0.0
         for qq in range(q):
             w = wJ[e, qq]
             V0 += w
+            Gq = G[e, qq]
             for i in range(3):
                 for j in range(3):
                     s = 0.0
                     for a in range(k):
-                        s += x[conn[e, a], i] * G[e, qq, a, j]
+                        s += xe[a, i] * Gq[a, j]
                     F[i, j] = s
             detF = _inv3(F, Fi)
             if detF <= 0.0:
@@ -213,25 +232,24 @@ def _element_range(e_start: int, e_stop: int, x: np.ndarray, conn: np.ndarray, G
                     S[_VI[c], _VJ[c]] += v
                     if c >= 3:
                         S[_VJ[c], _VI[c]] += v
+            for i in range(3):  # weighted first Piola-Kirchhoff stress
+                for j in range(3):
+                    P[i, j] = w * (F[i, 0] * S[0, j] + F[i, 1] * S[1, j] + F[i, 2] * S[2, j])
             for a in range(k):
                 for i in range(3):
-                    s = 0.0
-                    for J_ in range(3):
-                        PiJ = F[i, 0] * S[0, J_] + F[i, 1] * S[1, J_] + F[i, 2] * S[2, J_]
-                        s += PiJ * G[e, qq, a, J_]
-                    fe[3 * a + i] += w * s
+                    fe[3 * a + i] += P[i, 0] * Gq[a, 0] + P[i, 1] * Gq[a, 1] + P[i, 2] * Gq[a, 2]
             if bulk_mode == 1 or bulk_mode == 3:
                 wd = w * detF
                 V += wd
                 for a in range(k):
                     for i in range(3):
-                        g[a, i] = G[e, qq, a, 0] * Fi[0, i] + G[e, qq, a, 1] * Fi[1, i] + G[e, qq, a, 2] * Fi[2, i]
+                        g[a, i] = Gq[a, 0] * Fi[0, i] + Gq[a, 1] * Fi[1, i] + Gq[a, 2] * Fi[2, i]
                         dV[3 * a + i] += wd * g[a, i]
-                if need_tangent:  # accumulate w det(F) g (x) g; the antisymmetrised part is formed per element
+                if need_tangent:  # w det(F) g (x) g on the blocks b >= a; the rest by symmetry per element
                     for a in range(k):
                         for i in range(3):
                             v = wd * g[a, i]
-                            for b in range(k):
+                            for b in range(a, k):
                                 for kk in range(3):
                                     Kv[3 * a + i, 3 * b + kk] += v * g[b, kk]
             if not need_tangent:
@@ -260,35 +278,34 @@ def _element_range(e_start: int, e_stop: int, x: np.ndarray, conn: np.ndarray, G
                               + famw[jf, 2] * (famv[jf, c] * dv[2, d] + dv[2, c] * famv[jf, d]))
                     D[c, d] = 4.0 * s
                     D[d, c] = 4.0 * s
-            for c in range(6):
-                I_, J_ = _VI[c], _VJ[c]
-                for a in range(k):
-                    for i in range(3):
-                        v = F[i, I_] * G[e, qq, a, J_]
-                        if c >= 3:
-                            v += F[i, J_] * G[e, qq, a, I_]
-                        B[c, 3 * a + i] = v
-            for c in range(6):
-                for col in range(nk):
-                    s = 0.0
-                    for d in range(6):
-                        s += D[c, d] * B[d, col]
-                    DB[c, col] = w * s
-            for r_ in range(nk):
-                for col in range(r_, nk):
-                    s = 0.0
-                    for c in range(6):
-                        s += B[c, r_] * DB[c, col]
-                    Ke[r_, col] += s
+            # X_iJKL = F_iI C_IJKL; A_iJkL = w (X_iJKL F_kK + delta_ik S_JL)
+            for i in range(3):
+                for J_ in range(3):
+                    for K_ in range(3):
+                        for L_ in range(3):
+                            cd = voigt[K_, L_]
+                            X4[i, J_, K_, L_] = (F[i, 0] * D[voigt[0, J_], cd] + F[i, 1] * D[voigt[1, J_], cd]
+                                                 + F[i, 2] * D[voigt[2, J_], cd])
+            for i in range(3):
+                for J_ in range(3):
+                    for kk in range(3):
+                        for L_ in range(3):
+                            s = X4[i, J_, 0, L_] * F[kk, 0] + X4[i, J_, 1, L_] * F[kk, 1] + X4[i, J_, 2, L_] * F[kk, 2]
+                            if i == kk:
+                                s += S[J_, L_]
+                            A4[i, J_, kk, L_] = w * s
+            for a in range(k):  # T_a,ikL = G_aJ A_iJkL
+                g0, g1, g2 = Gq[a, 0], Gq[a, 1], Gq[a, 2]
+                for i in range(3):
+                    for kk in range(3):
+                        for L_ in range(3):
+                            T[a, i, kk, L_] = g0 * A4[i, 0, kk, L_] + g1 * A4[i, 1, kk, L_] + g2 * A4[i, 2, kk, L_]
             for a in range(k):
                 for b in range(a, k):
-                    s = 0.0
-                    for I_ in range(3):
-                        for J_ in range(3):
-                            s += G[e, qq, a, I_] * S[I_, J_] * G[e, qq, b, J_]
-                    s *= w
+                    h0, h1, h2 = Gq[b, 0], Gq[b, 1], Gq[b, 2]
                     for i in range(3):
-                        Ke[3 * a + i, 3 * b + i] += s
+                        for kk in range(3):
+                            Ke[3 * a + i, 3 * b + kk] += T[a, i, kk, 0] * h0 + T[a, i, kk, 1] * h1 + T[a, i, kk, 2] * h2
         if bulk_mode == 1 or bulk_mode == 3:
             if V <= 0.0:
                 return e
@@ -306,19 +323,21 @@ def _element_range(e_start: int, e_stop: int, x: np.ndarray, conn: np.ndarray, G
         for a in range(nk):
             fe_out[e, a] = fe[a]
         if need_tangent:
-            # material and geometric parts were accumulated in the upper triangle
-            for r_ in range(nk):
-                for col in range(r_ + 1, nk):
-                    Ke[col, r_] = Ke[r_, col]
+            # the blocks b >= a were accumulated; the others are their transposes
+            for a in range(k):
+                for b in range(a + 1, k):
+                    for i in range(3):
+                        for kk in range(3):
+                            Ke[3 * b + kk, 3 * a + i] = Ke[3 * a + i, 3 * b + kk]
+                            Kv[3 * b + kk, 3 * a + i] = Kv[3 * a + i, 3 * b + kk]
             if bulk_mode == 1 or bulk_mode == 3:
                 Vi = 1.0 / V0
-                for a in range(k):
-                    for i in range(3):
-                        for b in range(k):
-                            for kk in range(3):
-                                r_, col = 3 * a + i, 3 * b + kk
-                                d2 = Kv[r_, col] - Kv[3 * a + kk, 3 * b + i]
-                                Ke[r_, col] += du * d2 + ddu * Vi * dV[r_] * dV[col]
+                for r_ in range(nk):
+                    a, i = r_ // 3, r_ % 3
+                    for col in range(nk):
+                        b, kk = col // 3, col % 3
+                        d2 = Kv[r_, col] - Kv[3 * a + kk, 3 * b + i]
+                        Ke[r_, col] += du * d2 + ddu * Vi * dV[r_] * dV[col]
             for r_ in range(nk):
                 for col in range(nk):
                     Ke_out[e, r_, col] = Ke[r_, col]
@@ -354,6 +373,20 @@ def _nearly_psd(A: np.ndarray, work: np.ndarray) -> bool:
     return True
 
 
+@njit(cache=True)
+def _project_range(e0: int, e1: int, Ke: np.ndarray, Kp: np.ndarray) -> None:
+    """Element matrices e0..e1-1 of Ke (m, 3k, 3k) projected on the PSD cone into Kp (those with a
+    negative eigenvalue only; Kp[e, 0, 0] is NaN for the others)."""
+    nk = Ke.shape[1]
+    work = np.empty((nk, nk))
+    for e in range(e0, e1):
+        if _nearly_psd(Ke[e], work):
+            Kp[e, 0, 0] = np.nan
+        else:
+            w, Q = np.linalg.eigh(Ke[e])
+            Kp[e] = (Q * np.maximum(w, 0.0)) @ Q.T
+
+
 @njit(cache=True, parallel=True)
 def _all_elements(x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarray, coef: np.ndarray,
                   kappa: np.ndarray, blog: np.ndarray, bulk_mode: int, fptr: np.ndarray, fidx: np.ndarray,
@@ -364,7 +397,6 @@ def _all_elements(x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarray
     matrices go to Kp (m, 3k, 3k) (element matrices with a negative eigenvalue only, else Kp[e, 0, 0] is
     NaN). Returns the first inverted element or -1."""
     m = G.shape[0]
-    nk = 3 * G.shape[2]
     nchunk = max(1, min(nthreads, m // 16))
     bad = np.full(nchunk, -1)
     for c in prange(nchunk):
@@ -373,13 +405,7 @@ def _all_elements(x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarray
                            need_tangent, theta, energy, fe, Ke, vol, dvol)
         bad[c] = b
         if b < 0 and psd:
-            work = np.empty((nk, nk))
-            for e in range(e0, e1):
-                if _nearly_psd(Ke[e], work):
-                    Kp[e, 0, 0] = np.nan
-                else:
-                    w, Q = np.linalg.eigh(Ke[e])
-                    Kp[e] = (Q * np.maximum(w, 0.0)) @ Q.T
+            _project_range(e0, e1, Ke, Kp)
     for c in range(nchunk):
         if bad[c] >= 0:
             return bad[c]
@@ -404,18 +430,25 @@ def element_kernel(x: np.ndarray, conn: np.ndarray, G: np.ndarray, wJ: np.ndarra
     their largest diagonal entry are kept), a modified tangent that is positive semi-definite by
     construction up to that tolerance; when no element matrix needs the projection data_psd is left
     untouched (the projected tangent is the tangent). The elements are split in ``nthreads`` chunks
-    evaluated in parallel. Returns (energy J, first element with a non-positive Jacobian or -1, number
+    evaluated in parallel (``nthreads`` 1: serially, without entering the parallel region). Returns
+    (energy J, first element with a non-positive Jacobian or -1, number
     of projected element matrices).
     """
     m, k = G.shape[0], G.shape[2]
     nk = 3 * k
-    energy = np.zeros(m)
-    fe = np.zeros((m, nk))
-    Ke = np.zeros((m if need_tangent else 0, nk, nk))
+    energy = np.empty(m)
+    fe = np.empty((m, nk))
+    Ke = np.empty((m if need_tangent else 0, nk, nk))
     psd = need_tangent and len(data_psd) == len(data)
     Kp = np.empty((m if psd else 0, nk, nk))
-    bad = _all_elements(x, conn, G, wJ, coef, kappa, blog, bulk_mode, fptr, fidx, fdir, fpar, need_tangent, theta,
-                        energy, fe, Ke, vol, dvol, Kp, psd, nthreads)
+    if nthreads > 1 and m >= 32:
+        bad = _all_elements(x, conn, G, wJ, coef, kappa, blog, bulk_mode, fptr, fidx, fdir, fpar, need_tangent,
+                            theta, energy, fe, Ke, vol, dvol, Kp, psd, nthreads)
+    else:  # serial: no launch of the parallel region (its threads' wake-up is dear on a loaded machine)
+        bad = _element_range(0, m, x, conn, G, wJ, coef, kappa, blog, bulk_mode, fptr, fidx, fdir, fpar,
+                             need_tangent, theta, energy, fe, Ke, vol, dvol)
+        if bad < 0 and psd:
+            _project_range(0, m, Ke, Kp)
     if bad >= 0:
         return 0.0, bad, 0
     nproj = 0

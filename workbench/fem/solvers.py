@@ -14,6 +14,7 @@ region). On failure (an inverted element, no convergence) they raise
 from __future__ import annotations
 
 import logging
+import time
 import weakref
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
@@ -86,6 +87,170 @@ def solve_constrained(solve: Callable[[np.ndarray], np.ndarray], rhs: np.ndarray
             break
         active = (active & ~neg) | viol
     return u, lam
+
+
+class StaleFactorSolver:
+    """Solves the step matrices of successive time steps by CG preconditioned by one kept factorisation.
+
+    ``solver(A)`` returns ``b -> x`` with ``A x = b`` for b (n,) or (n, k) to a relative residual
+    ``rtol`` per column (the columns are iterated together: one multi-column back-substitution and one
+    sparse product per iteration). The factorisation (sparse Cholesky, or LU when A is not positive
+    definite) is of an earlier A of the same shape. It is refreshed at the next matrix when the solves
+    of the last one cost more CPU time than the mean per matrix since the factorisation, the
+    factorisation included (the refresh that minimises the mean cost while the solves grow dearer as
+    the matrices drift; a factorisation of the 2500-dof tongue costs about a hundred back-substitutions),
+    or when a solve needed more than ``refactor_after`` iterations; at once (then solving directly) when
+    CG meets non-positive curvature or does not converge in ``max_iter`` iterations; and while the kept
+    factors are LU ones (back to Cholesky as soon as A is positive definite again).
+    """
+
+    def __init__(self, rtol: float = 1e-10, max_iter: int = 40, refactor_after: int = 25) -> None:
+        self.rtol = rtol
+        self.max_iter = max_iter
+        self.refactor_after = refactor_after
+        self.factorizations = 0
+        self.iterations = 0  #: CG iterations (each over all the columns still unconverged)
+        self.solves = 0
+        self._factor: Callable[[np.ndarray], np.ndarray] | None = None
+        self._shape: tuple[int, int] | None = None
+        self._stale = False
+        #: CPU s of the factorisation, of the solves since it, of the current matrix's solves; matrices
+        self._costs = [0.0, 0.0, 0.0]
+        self._matrices = 0
+        self._factored_at = 0.0
+
+    def _refactor(self, A: sp.csr_matrix) -> Callable[[np.ndarray], np.ndarray]:
+        c0 = time.process_time()
+        self._factor = factorize(A)
+        self._factored_at = time.process_time()
+        self._costs = [self._factored_at - c0, 0.0, 0.0]
+        self._matrices = 0
+        self._shape = A.shape
+        self._stale = not getattr(self._factor, "cholesky", False)
+        self.factorizations += 1
+        return self._factor
+
+    def _worth_refactoring(self) -> bool:
+        """Closes the last matrix's account: True when its solves cost more than the mean per matrix."""
+        fact, spent, last = self._costs
+        if self._matrices == 0:
+            return False
+        self._costs = [fact, spent + last, 0.0]
+        return last > (fact + spent + last) / self._matrices
+
+    def solver(self, A: sp.spmatrix) -> Callable[[np.ndarray], np.ndarray]:
+        """``b -> x`` for this A (see the class docstring)."""
+        A = sp.csr_matrix(A)
+        exact = None
+        if self._worth_refactoring() or self._factor is None or self._stale or self._shape != A.shape:
+            exact = self._refactor(A)
+        self._matrices += 1
+        state = {"exact": exact}
+
+        def solve(b: np.ndarray) -> np.ndarray:
+            c0 = time.process_time()
+            try:
+                return _solve(np.asarray(b, dtype=np.float64))
+            finally:  # a factorisation inside (CG failed) is the factorisation's cost
+                self._costs[2] += time.process_time() - max(c0, self._factored_at)
+
+        def _solve(b: np.ndarray) -> np.ndarray:
+            self.solves += 1
+            f = state["exact"]
+            if f is not None:
+                return f(np.ascontiguousarray(b))
+            x = self._pcg(A, b.reshape(len(b), -1))
+            if x is None:
+                state["exact"] = f = self._refactor(A)
+                self._matrices = 1
+                return f(np.ascontiguousarray(b))
+            return x.reshape(b.shape)
+
+        return solve
+
+    def _pcg(self, A: sp.csr_matrix, B: np.ndarray) -> np.ndarray | None:
+        """Column-wise preconditioned CG from X = M^-1 B, all columns at once (B (n, k)); None on
+        non-positive curvature or no convergence."""
+        assert self._factor is not None
+        f = self._factor
+        if B.shape[1] == 1:
+            x = self._pcg1(A, B[:, 0])
+            return None if x is None else x[:, None]
+        tol = self.rtol * np.linalg.norm(B, axis=0)
+        X = f(np.ascontiguousarray(B))
+        R = B - A @ X
+        live = np.flatnonzero(np.linalg.norm(R, axis=0) > tol)
+        if not len(live):
+            return X
+        Z = f(np.ascontiguousarray(R[:, live]))
+        Pd = Z.copy()
+        rz = np.einsum("ij,ij->j", R[:, live], Z)
+        for it in range(self.max_iter):
+            self.iterations += 1
+            if it >= self.refactor_after:
+                self._stale = True
+            AP = A @ Pd
+            pAp = np.einsum("ij,ij->j", Pd, AP)
+            if not (pAp > 0).all():
+                return None
+            alpha = rz / pAp
+            X[:, live] += Pd * alpha
+            R[:, live] -= AP * alpha
+            rn = np.linalg.norm(R[:, live], axis=0)
+            keep = rn > tol[live]
+            if not keep.any():
+                return X
+            live, Pd, rz = live[keep], Pd[:, keep], rz[keep]
+            Z = f(np.ascontiguousarray(R[:, live]))
+            rz_new = np.einsum("ij,ij->j", R[:, live], Z)
+            Pd = Z + Pd * (rz_new / rz)
+            rz = rz_new
+        return None
+
+
+    def _pcg1(self, A: sp.csr_matrix, b: np.ndarray) -> np.ndarray | None:
+        """:meth:`_pcg` for one right-hand side b (n,), on plain vectors."""
+        assert self._factor is not None
+        f = self._factor
+        tol = self.rtol * float(np.linalg.norm(b))
+        x = f(np.ascontiguousarray(b))
+        r = b - A @ x
+        if float(np.linalg.norm(r)) <= tol:
+            return x
+        z = f(r)
+        d = z.copy()
+        rz = float(r @ z)
+        for it in range(self.max_iter):
+            self.iterations += 1
+            if it >= self.refactor_after:
+                self._stale = True
+            Ad = A @ d
+            dAd = float(d @ Ad)
+            if not dAd > 0.0:
+                return None
+            a = rz / dAd
+            x += a * d
+            r -= a * Ad
+            if float(np.linalg.norm(r)) <= tol:
+                return x
+            z = f(r)
+            rz_new = float(r @ z)
+            d *= rz_new / rz
+            d += z
+            rz = rz_new
+        return None
+
+
+_STEP_SOLVERS: weakref.WeakKeyDictionary[FEModel, tuple[object, StaleFactorSolver]] = weakref.WeakKeyDictionary()
+
+
+def step_solver(model: FEModel) -> StaleFactorSolver:
+    """The :class:`StaleFactorSolver` of :func:`step` on ``model`` (new when the dof layout changed)."""
+    hit = _STEP_SOLVERS.get(model)
+    if hit is None or hit[0] is not model.layout():
+        hit = (model.layout(), StaleFactorSolver())
+        _STEP_SOLVERS[model] = hit
+    return hit[1]
 
 
 @dataclass
@@ -382,8 +547,64 @@ def _step_matrix(model: FEModel, ev: ForceEvaluation, M: sp.csr_matrix, Dv: sp.c
         data = K.data * (h * beta + h * h)
         data[_diagonal_positions(K)] += (1.0 + h * alpha) * M.diagonal()
         return sp.csr_matrix((data, K.indices, K.indptr), shape=K.shape)
-    D = alpha * ev.M_fe + beta * ev.K_fe + Dv
-    return sp.csr_matrix(M + h * D + (h * h) * ev.K)
+    terms = [(1.0, M), (h * alpha, ev.M_fe), (h * beta, ev.K_fe), (h, Dv), (h * h, ev.K)]
+    return _PATTERN_SUMS.setdefault(model, PatternSum())([(c, m) for c, m in terms if m.nnz])
+
+
+class PatternSum:
+    """``sum_i c_i A_i`` (n, n) of sparse matrices whose sparsity patterns repeat from call to call.
+
+    The union pattern and each term's positions in its CSR data array are computed when the terms'
+    patterns differ from the last call's (compared entry by entry) and reused otherwise, so that a
+    sum is one scaled gather per term instead of a sparse addition each. Entries summing to zero stay
+    stored (explicit zeros).
+    """
+
+    def __init__(self) -> None:
+        self._patterns: list[tuple[np.ndarray, np.ndarray]] = []
+        self._positions: list[np.ndarray] = []
+        self._indptr = np.zeros(1, np.int32)
+        self._indices = np.zeros(0, np.int32)
+        self._shape: tuple[int, int] = (0, 0)
+
+    def __call__(self, terms: list[tuple[float, sp.spmatrix]]) -> sp.csr_matrix:
+        mats = []
+        for _, m in terms:
+            m = m if isinstance(m, sp.csr_matrix) else sp.csr_matrix(m)
+            if not m.has_canonical_format:
+                m = m.copy()
+                m.sum_duplicates()
+            mats.append(m)
+        if not self._same(mats):
+            self._build(mats)
+        data = np.zeros(len(self._indices))
+        for (c, _), m, pos in zip(terms, mats, self._positions, strict=True):
+            data[pos] += c * m.data
+        return sp.csr_matrix((data, self._indices, self._indptr), shape=self._shape)
+
+    def _same(self, mats: list[sp.csr_matrix]) -> bool:
+        if len(mats) != len(self._patterns) or not mats or mats[0].shape != self._shape:
+            return False
+        return all(np.array_equal(m.indptr, ip) and np.array_equal(m.indices, ix)
+                   for m, (ip, ix) in zip(mats, self._patterns, strict=True))
+
+    def _build(self, mats: list[sp.csr_matrix]) -> None:
+        n = mats[0].shape[1]
+        pattern = mats[0].copy()
+        pattern.data = np.ones(len(pattern.data))
+        for m in mats[1:]:  # positive entries: nothing cancels in the union
+            pattern = pattern + sp.csr_matrix((np.ones(len(m.data)), m.indices, m.indptr), shape=m.shape)
+        pattern.sort_indices()
+        union = np.repeat(np.arange(pattern.shape[0], dtype=np.int64), np.diff(pattern.indptr)) * n + pattern.indices
+        self._positions = [np.searchsorted(union, np.repeat(np.arange(m.shape[0], dtype=np.int64), np.diff(m.indptr))
+                                           * n + m.indices) for m in mats]
+        self._indices = pattern.indices.astype(np.int32)
+        self._indptr = pattern.indptr.astype(np.int32)
+        self._patterns = [(m.indptr.copy(), m.indices.copy()) for m in mats]
+        self._shape = mats[0].shape
+
+
+_PATTERN_SUMS: weakref.WeakKeyDictionary[FEModel, PatternSum] = weakref.WeakKeyDictionary()
 
 
 def _fe_force(model: FEModel, ev: ForceEvaluation) -> np.ndarray:
@@ -552,6 +773,10 @@ def step(model: FEModel, h: float = 0.01, activations: Mapping[str, float] | Non
     and axial muscles' damping, f the non-dissipative forces (elastic, muscles, loads, gyroscopic);
     then q+ = q + h u+ (rotations by the exponential map).
 
+    The step matrix is solved by CG preconditioned by a factorisation kept over steps
+    (:class:`StaleFactorSolver`, ``step_solver(model)``) to a relative residual of 1e-10: the same
+    answer as a direct solve of every step's matrix.
+
     ``tangent_interval`` > 1 keeps the factorised matrix (tangent K, D) for that many steps and only
     re-evaluates the forces: a linearly implicit Euler step with a lagged Jacobian (still first order;
     much cheaper per step, slightly different damping). 1 (default) uses the tangent of every step.
@@ -576,7 +801,7 @@ def step(model: FEModel, h: float = 0.01, activations: Mapping[str, float] | Non
                 solve = model.linear_solver("lagged").factor(A)
                 model._lagged_step = (h, model.layout(), solve, 1)
             else:
-                solve = model.linear_solver("dynamic").solver(A)
+                solve = step_solver(model).solver(A)
     except InvertedElementError as exc:
         raise ConvergenceError(f"step at t = {model.state.time:.4f} s: {exc}") from exc
     rows = _constraint_rows(model, model.state)
