@@ -82,8 +82,11 @@ class BrowserPage:
     the canvas); otherwise each click first hides the ones shown.
     """
 
-    def __init__(self, context: Any, app: Any, hide_notifications: bool = False) -> None:
+    def __init__(self, context: Any, app: Any, hide_notifications: bool = False,
+                 pixel_ratio: float | None = None) -> None:
         self.app = app
+        #: the canvas's device pixel ratio (viser's ``fixedDpr``); None: the browser's own
+        self.pixel_ratio = pixel_ratio
         self.page = context.new_page()
         self.page.add_init_script(PROBE)
         self.hide_notifications = hide_notifications
@@ -97,7 +100,10 @@ class BrowserPage:
 
     def open(self, timeout: float = 30.0) -> BrowserPage:
         known = set(self.app.server.get_clients())
-        self.page.goto(self.app.url)
+        url = self.app.url
+        if self.pixel_ratio is not None:
+            url += f"/?fixedDpr={self.pixel_ratio:g}"
+        self.page.goto(url)
         self.page.wait_for_selector("canvas", state="visible", timeout=timeout * 1000)
         end = time.monotonic() + timeout
         while time.monotonic() < end:
@@ -179,10 +185,39 @@ class BrowserPage:
             ".forEach(e => { e.style.display = 'none'; })"
         )
 
-    def probe(self) -> dict[str, Any]:
+    def probe(self, since_s: float | None = None) -> dict[str, Any]:
         """What the page recorded (see :data:`PROBE`): ``pointer`` [(type, ms)], ``messages`` [ms],
-        ``frames`` [ms], ms since the epoch."""
-        return dict(self.page.evaluate("() => window.__wb"))
+        ``frames`` [ms], ms since the epoch; with ``since_s`` (wall-clock s) only the entries from then on
+        (the page filters them, so a poll stays cheap however long the session has run)."""
+        if since_s is None:
+            return dict(self.page.evaluate("() => window.__wb"))
+        return dict(self.page.evaluate(
+            "(t) => { const w = window.__wb; return {pointer: w.pointer.filter(p => p[1] >= t), "
+            "messages: w.messages.filter(m => m >= t), frames: w.frames.filter(f => f >= t)}; }",
+            1e3 * since_s))
+
+    def wait_drawn(self, timeout: float = 5.0, frames: int = 2) -> bool:
+        """Wait until the page has drawn every message it received: ``frames`` animation frames began after
+        the last one (the same rule as :meth:`first_visible`). Unlike :meth:`wait_idle` it does not need
+        fast frames, only finished ones, so it returns after about two frames whatever the renderer's
+        speed. True if that happened within ``timeout`` s."""
+        end = time.monotonic() + timeout
+        while True:
+            n = int(self.page.evaluate(
+                "(k) => { const w = window.__wb; const m = w.messages.length ? w.messages[w.messages.length - 1]"
+                " : 0; let n = 0; for (let i = w.frames.length - 1; i >= 0 && w.frames[i] > m && n < k; i--)"
+                " n++; return n; }", frames))
+            if n >= frames:
+                return True
+            if time.monotonic() >= end:
+                return False
+            self.page.wait_for_timeout(20)
+
+    def set_pixel_ratio(self, ratio: float | None) -> None:
+        """Change the canvas's pixel ratio now (viser's ``fixedDpr`` development setting; None: the
+        browser's own), e.g. full resolution for a picture taken in a session run at a lower one."""
+        self.page.evaluate("(r) => window.__viserTestpoints.devSettings.set({fixedDpr: r})", ratio)
+        self.pixel_ratio = ratio
 
     def first_visible(self, since_s: float, probe: dict[str, Any] | None = None) -> float | None:
         """Wall-clock s (``time.time``) when the page had drawn what the server sent at ``since_s``: the end
@@ -209,12 +244,12 @@ class BrowserPage:
         times = [t / 1e3 for k, t in rec["pointer"] if k == kind and (before_s is None or t / 1e3 <= before_s)]
         return times[-1] if times else None
 
-    def wait_for(self, predicate: Any, timeout: float = 10.0) -> bool:
+    def wait_for(self, predicate: Any, timeout: float = 10.0, poll_ms: int = 50) -> bool:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             if predicate():
                 return True
-            self.page.wait_for_timeout(50)
+            self.page.wait_for_timeout(poll_ms)
         return bool(predicate())
 
     def screenshot(self, path: str | None = None) -> np.ndarray:

@@ -178,14 +178,19 @@ def show_slice_of(bp: BrowserPage, app: Any, pane: str, point: np.ndarray) -> No
 
 def run_expert_session(bp: BrowserPage, app: Any, truth_vertices: np.ndarray, truth_faces: np.ndarray,
                        budget: int = 10, save_path: Path | None = None, drag_every: int = 3,
-                       shot: Callable[[str], None] | None = None, segment_timeout: float = 240.0
-                       ) -> SessionFigures:
+                       shot: Callable[[str], None] | None = None, segment_timeout: float = 240.0,
+                       look: str = "drawn") -> SessionFigures:
     """The whole session from opening the page to the saved session file (see the module docstring).
 
     drag_every: every n-th gesture is a drag from the nearest contour point to the expert's point
     (0 = clicks only). shot(name): called with "before" (after Segment) and "after" (after the gestures)
-    for screenshots; its time is not counted in the wall time.
+    for screenshots; its time is not counted in the wall time. look: how the expert waits to see the slice
+    before each gesture: "drawn" (until the page has drawn the last message it got, :meth:`BrowserPage.wait_drawn`)
+    or "idle" (until three animation frames in a row take < 0.1 s, or 5 s passed: the first version, which
+    a software renderer on a loaded machine rarely satisfies, so it mostly waited the 5 s).
     """
+    if look not in ("drawn", "idle"):
+        raise ValueError(f"look must be 'drawn' or 'idle', not {look!r}")
     from workbench.segmentation.oracle import Oracle
 
     t_start = time.monotonic()
@@ -229,12 +234,15 @@ def run_expert_session(bp: BrowserPage, app: Any, truth_vertices: np.ndarray, tr
         pane = c.axis
         show_slice_of(bp, app, pane, point)
         # as a person does, look at the slice before clicking: the page has drawn it (or 5 s passed)
-        bp.wait_idle(frames=3, limit=0.1, timeout=5.0)
+        if look == "drawn":
+            bp.wait_drawn(timeout=5.0)
+        else:
+            bp.wait_idle(frames=3, limit=0.1, timeout=5.0)
         expected = state.locate_click(point, pane).voxel
         n = len(app.clicks)
         contour = app.panes.contour(pane).reshape(-1, 3)
         drag = drag_every > 0 and (i + 1) % drag_every == 0 and contour.shape[0] > 0
-        t0 = time.monotonic()
+        t0, t0_wall = time.monotonic(), time.time()
         if drag:
             start = contour[int(np.argmin(np.linalg.norm(contour - point, axis=1)))]
             bp.drag_world(app.panes.board_point(pane, start), app.panes.board_point(pane, point))
@@ -249,9 +257,11 @@ def run_expert_session(bp: BrowserPage, app: Any, truth_vertices: np.ndarray, tr
         wall_minus_mono = time.time() - time.monotonic()
         mouse = visible = message = None
         if ev.shown_wall is not None:
-            assert bp.wait_for(lambda ev=ev: bp.first_visible(ev.shown_wall) is not None, 5.0), \
-                "the page never drew the gesture's preview"
-            rec = bp.probe()
+            # the page's own records since just before the gesture (a short answer to each poll)
+            since = t0_wall - 1.0
+            assert bp.wait_for(lambda ev=ev, since=since: bp.first_visible(ev.shown_wall, bp.probe(since)) is not None, 5.0,
+                               poll_ms=20), "the page never drew the gesture's preview"
+            rec = bp.probe(since)
             mouse = bp.last_pointer("pointerup", ev.shown_wall, rec)
             visible = bp.first_visible(ev.shown_wall, rec)
             message = bp.first_message(ev.shown_wall, rec)

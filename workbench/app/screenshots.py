@@ -5,6 +5,11 @@ source M01, generated at 2 mm voxels unless ``--spacing``) in headless Chromium 
 ``four_panes_after_segment.png`` (after *Segment*) and ``four_panes_after_gestures.png`` (after the simulated
 expert's gestures) to DIR, and prints the session's figures. Needs Chromium (/usr/bin/chromium) and
 Playwright.
+
+The session runs with the canvas at ``--pixel-ratio`` (0.25 by default: Chromium without a GPU draws WebGL
+in software, and a sixteenth of the pixels makes each frame that much cheaper); the two pictures are taken
+at the browser's own pixel ratio. ``--pixel-ratio 0 --look idle`` runs the session as its first version
+did (for before/after comparisons).
 """
 
 from __future__ import annotations
@@ -17,16 +22,21 @@ from pathlib import Path
 import numpy as np
 
 NAMES = {"before": "four_panes_after_segment.png", "after": "four_panes_after_gestures.png"}
+#: the canvas's pixel ratio during the scripted session (None: the browser's own, 1 here)
+SESSION_PIXEL_RATIO = 0.25
 
 
 def _say(*parts: object) -> None:
     print(*parts)  # noqa: T201
 
 
-def take(out: Path, spacing: float = 2.0, budget: int = 10, json_path: Path | None = None) -> dict[str, Path]:
+def take(out: Path, spacing: float = 2.0, budget: int = 10, json_path: Path | None = None,
+         pixel_ratio: float | None = SESSION_PIXEL_RATIO, look: str = "drawn") -> dict[str, Path]:
     """Run the session and write the two pictures to ``out``; returns {"before"|"after": path}.
 
-    json_path: also write the session's figures there (with the headless replay's verdict)."""
+    json_path: also write the session's figures there (with the headless replay's verdict).
+    pixel_ratio: the canvas's pixel ratio during the session (None: the browser's own); the pictures are
+    taken at the browser's own. look: see :func:`~workbench.app.expert_session.run_expert_session`."""
     from PIL import Image
 
     from workbench.app.browser import BrowserPage, launch
@@ -44,20 +54,25 @@ def take(out: Path, spacing: float = 2.0, budget: int = 10, json_path: Path | No
     pw, ctx = launch(str(work / "chromium"))
     try:
         load_into(state, files, params=demo_params())
-        bp = BrowserPage(ctx, app)
+        bp = BrowserPage(ctx, app, pixel_ratio=pixel_ratio)
 
         def shot(name: str) -> None:
             bp.close_notifications()
+            if pixel_ratio is not None:
+                bp.set_pixel_ratio(None)  # the picture at full resolution
             bp.page.wait_for_timeout(800)
             bp.wait_idle()
             img = Image.fromarray(bp.screenshot())
+            if pixel_ratio is not None:
+                bp.set_pixel_ratio(pixel_ratio)
+                bp.wait_drawn()
             path = out / NAMES[name]
             img.quantize(colors=192).save(path, optimize=True)
             written[name] = path
 
         truth = state.truth
         assert truth is not None and truth.vertices is not None and truth.faces is not None
-        fig = run_expert_session(bp, app, truth.vertices, truth.faces, budget=budget, shot=shot)
+        fig = run_expert_session(bp, app, truth.vertices, truth.faces, budget=budget, shot=shot, look=look)
         _say(fig.summary())
         from workbench.sessions.replay import replay
 
@@ -71,6 +86,7 @@ def take(out: Path, spacing: float = 2.0, budget: int = 10, json_path: Path | No
 
             record = {"command": "python -m workbench.app.screenshots " + " ".join(sys.argv[1:]),
                       "cpus": os.cpu_count(), "load_average": os.getloadavg(), "replay_bit_for_bit": same,
+                      "pixel_ratio": pixel_ratio, "look": look,
                       **fig.as_dict()}
             json_path.parent.mkdir(parents=True, exist_ok=True)
             json_path.write_text(json.dumps(record, indent=1) + "\n")
@@ -88,13 +104,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--spacing", type=float, default=2.0, help="voxel size of the generated subjects, mm")
     p.add_argument("--gestures", type=int, default=10, help="most gestures the simulated expert makes")
     p.add_argument("--json", default=None, help="also write the session's figures to this JSON file")
+    p.add_argument("--pixel-ratio", type=float, default=SESSION_PIXEL_RATIO,
+                   help="the canvas's pixel ratio during the session (0: the browser's own); pictures at full")
+    p.add_argument("--look", choices=("drawn", "idle"), default="drawn",
+                   help="how the expert waits to see a slice before a gesture (idle: the first version)")
     args = p.parse_args(argv)
     import logging
 
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s: %(message)s")
     logging.getLogger("workbench.app.expert_session").setLevel(logging.INFO)
     json_path = Path(args.json) if args.json else None
-    for name, path in take(Path(args.out), args.spacing, args.gestures, json_path).items():
+    ratio = args.pixel_ratio if args.pixel_ratio > 0 else None
+    for name, path in take(Path(args.out), args.spacing, args.gestures, json_path, ratio, args.look).items():
         _say(f"{name}: {path}")
     return 0
 

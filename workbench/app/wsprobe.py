@@ -1,6 +1,9 @@
 """A minimal viser websocket client for measurements: it receives what a browser would and sends clicks.
 
-It speaks viser 1.1.1's wire format (subprotocol ``viser-v<version>``; server frames = 8-byte inflated
+:class:`MessageTap` counts, at the server, the messages and bytes each update queues for the browsers
+(tests check with it what an update sends, e.g. that a surface update re-sends no slice image).
+
+The raw client speaks viser 1.1.1's wire format (subprotocol ``viser-v<version>``; server frames = 8-byte inflated
 length, 8-byte compressed length, zstd-compressed msgpack, then 8-byte aligned raw array buffers;
 client frames = plain msgpack of one message). It records the arrival time of every update of the
 mesh node's vertices with a digest of the vertex bytes, so that a benchmark can tell exactly when a
@@ -12,13 +15,82 @@ from __future__ import annotations
 import hashlib
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import msgspec
 import numpy as np
 import viser
 import zstandard
 from websockets.sync.client import connect
+
+
+@dataclass(frozen=True)
+class SentMessage:
+    """One message the server queued for the browsers: its type, scene node (or GUI) name, the properties
+    it updates (SceneNodeUpdateMessage) and its size in bytes (msgpack plus raw array buffers)."""
+
+    type: str
+    name: str
+    props: tuple[str, ...]
+    nbytes: int
+
+
+class MessageTap:
+    """Records every message a :class:`viser.ViserServer` queues while it is installed (a context manager).
+
+    It wraps the server's ``queue_message`` (viser 1.1.1), where every outgoing message passes before
+    viser's buffer drops superseded ones; so it counts what the view asks to send, the upper bound of
+    what goes on the wire. ``messages`` is the list of :class:`SentMessage`.
+    """
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        self._ws = server._websock_server
+        self._orig: Callable[[Any], None] | None = None
+        self.messages: list[SentMessage] = []
+        self._lock = threading.Lock()
+
+    def __enter__(self) -> MessageTap:
+        orig = self._ws.queue_message
+        self._orig = orig
+
+        def tap(message: Any) -> None:
+            buffers: list[memoryview] = []
+            d = message.as_serializable_dict(buffers)
+            n = sum(b.nbytes for b in buffers) + len(msgspec.msgpack.encode(d))
+            updates = d.get("updates")
+            props = tuple(updates) if isinstance(updates, dict) else ()
+            with self._lock:
+                self.messages.append(SentMessage(type(message).__name__, str(d.get("name", "")), props, n))
+            orig(message)
+
+        self._ws.queue_message = tap  # type: ignore[method-assign]
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._orig is not None:
+            self._ws.queue_message = self._orig  # type: ignore[method-assign, assignment]
+
+    def clear(self) -> None:
+        with self._lock:
+            self.messages.clear()
+
+    def scene(self) -> list[SentMessage]:
+        """The recorded messages about scene nodes (not the GUI panel's, nor notifications)."""
+        return [m for m in self.messages if m.name.startswith("/")]
+
+    def names(self) -> set[str]:
+        """The scene nodes the recorded messages touch."""
+        return {m.name for m in self.scene()}
+
+    @property
+    def nbytes(self) -> int:
+        return sum(m.nbytes for m in self.messages)
+
+    def images(self) -> list[SentMessage]:
+        """The recorded messages that carry image data (a new image node or new pixels)."""
+        return [m for m in self.messages if m.type == "ImageMessage" or "_data" in m.props]
 
 
 @dataclass(frozen=True)
