@@ -23,7 +23,7 @@ def tracked_cine(cine_dir: Path, run: tuple[Path, dict]) -> tuple[Path, Path]:
 
 @pytest.fixture(scope="module")
 def report(tracked_cine: tuple[Path, Path]):
-    from workbench.inverse.from_images import ImageInverseOptions, invert_from_images
+    from workbench.pipeline.inverse import ImageInverseOptions, invert_from_images
 
     cine, track = tracked_cine
     opts = ImageInverseOptions(element_size=10.0, n_markers=16, iterations=1)
@@ -33,7 +33,7 @@ def report(tracked_cine: tuple[Path, Path]):
 def test_markers_lie_inside_the_surface_and_off_its_nodes(tracked_cine):
     from workbench.geometry import rasterize_surface
     from workbench.imaging.io import read_surface
-    from workbench.inverse.from_images import tongue_markers
+    from workbench.pipeline.inverse import tongue_markers
 
     _, track = tracked_cine
     v, f = read_surface(track / "surfaces" / "00.ply")
@@ -55,7 +55,7 @@ def test_markers_lie_inside_the_surface_and_off_its_nodes(tracked_cine):
 
 
 def test_inverse_from_images_against_the_truth(report, tracked_cine):
-    from workbench.inverse.from_images import read_activations_csv
+    from workbench.pipeline.inverse import read_activations_csv
 
     cine, _ = tracked_cine
     res = report.result
@@ -82,7 +82,7 @@ def test_inverse_from_images_against_the_truth(report, tracked_cine):
 
 
 def test_bad_input(tracked_cine, tmp_path):
-    from workbench.inverse.from_images import ImageInverseOptions, invert_from_images
+    from workbench.pipeline.inverse import ImageInverseOptions, invert_from_images
 
     cine, track = tracked_cine
     with pytest.raises(InputError):

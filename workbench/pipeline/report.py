@@ -87,7 +87,7 @@ def _field_figure(results: dict[str, Any]) -> str | None:
 
 
 def _activation_figure(inv: Any) -> str | None:
-    from workbench.inverse.from_images import plot_activations_vs_truth
+    from workbench.pipeline.inverse import plot_activations_vs_truth
 
     buf = io.BytesIO()
     plot_activations_vs_truth(inv, buf)

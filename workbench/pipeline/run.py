@@ -5,9 +5,9 @@ Stages (each timed; progress through one ``progress(fraction, message)``):
 1. ``tracking``: frame-0 segmentation with the simulated expert's gestures, propagation through the frames,
    displacement fields (:func:`workbench.tracking.run.track_cine`, written to ``OUT/tracking``);
 2. ``subject_model``: the subject FE model built from the tracked frame-0 surface by the meshing and
-   registration path (:func:`workbench.inverse.from_images.build_subject`);
+   registration path (:func:`workbench.pipeline.inverse.build_subject`);
 3. ``inverse``: activations from the estimated fields at markers inside the tongue
-   (:func:`workbench.inverse.from_images.invert_from_images`);
+   (:func:`workbench.pipeline.inverse.invert_from_images`);
 4. ``acoustics``: the airway of every frame from its image and from the truth labels, area functions,
    formants F1-F3 and the audio of both (:mod:`workbench.pipeline.airway_frames`);
 5. ``report``: ``results.json`` and ``report.html`` (:mod:`workbench.pipeline.report`).
@@ -135,7 +135,7 @@ def run_pipeline(cine_dir: StrPath, out: StrPath, options: PipelineOptions | Non
                  progress: Callable[[float, str], None] | None = None,
                  log: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Runs every stage on the cine folder ``cine_dir`` into ``out``; returns the results (``results.json``)."""
-    from workbench.inverse.from_images import ImageInverseOptions, build_subject, invert_from_images
+    from workbench.pipeline.inverse import ImageInverseOptions, build_subject, invert_from_images
     from workbench.tracking.cinedata import CineFolder
     from workbench.tracking.run import track_cine
 
