@@ -22,6 +22,8 @@ DEFAULTS = {
     "region_min_score": 0.1, "region_outward_gain": 0.6, "region_interior_from_mm": 2.0,
     "region_interior_to_mm": 8.0, "appearance": "source", "template": "source", "prior_fit": "evidence",
     "prior_outlier_mm": 0.0, "prior_fallback": "none", "gesture_radius_mm": 12.0, "side_margin_mm": 1.0,
+    "drag_radius_factor": 0.0, "drag_radius_max_mm": 30.0, "drag_plateau": 0.0, "drag_hold": "none",
+    "gesture_prior_fade": 0.0,
 }
 
 #: field -> (values just outside its bounds or choices, values just inside)
@@ -63,6 +65,11 @@ CASES: dict[str, tuple[list[object], list[object]]] = {
     "prior_fallback": (["mean"], ["none", "template"]),
     "gesture_radius_mm": ([0.0, -2.0], [0.1, 30.0]),
     "side_margin_mm": ([0.0, -2.0], [0.1, 3.0]),
+    "drag_radius_factor": ([-0.1, 5.01], [0.0, 1.5, 5.0]),
+    "drag_radius_max_mm": ([0.0, -1.0], [0.1, 30.0]),
+    "drag_plateau": ([-0.1, 1.0], [0.0, 0.5, 0.99]),
+    "drag_hold": (["flat", ""], ["none", "plane"]),
+    "gesture_prior_fade": ([-0.1, 1.01], [0.0, 1.0]),
 }
 
 def make(name: str, value: object) -> EngineParams:
@@ -73,7 +80,8 @@ def make(name: str, value: object) -> EngineParams:
 
 FIELDS = [f.name for f in dataclasses.fields(EngineParams)]
 INTS = {"clusters", "profile_length", "search_range", "max_iterations"}
-STRINGS = {"feature", "similarity", "init_transform", "appearance", "template", "prior_fit", "prior_fallback"}
+STRINGS = {"feature", "similarity", "init_transform", "appearance", "template", "prior_fit", "prior_fallback",
+           "drag_hold"}
 
 
 def test_the_defaults_are_unchanged() -> None:

@@ -65,14 +65,17 @@ class Drag:
 class DragHandle:
     """A drag gesture: the press at ``start`` (3,) mm grabbed ``vertex`` (the nearest one then) and the
     patch around it; the patch follows the cursor, now at ``end`` (3,) mm. ``weights`` (n,) in [0, 1]:
-    how much each vertex moves with the pressed one, (1 - (d / gesture_radius_mm)^2)^2 of its distance
-    d (mm) from it at the press (0 beyond)."""
+    how much each vertex moves with the pressed one, (1 - (d / radius)^2)^2 of its distance d (mm) from
+    it at the press (0 beyond; with ``drag_plateau`` 1 out to that fraction of the radius first).
+    ``radius`` (mm): the patch's radius, ``gesture_radius_mm`` or, with ``drag_radius_factor``, more for a
+    long drag (0: ``gesture_radius_mm``)."""
 
     id: int
     start: tuple[float, float, float]
     end: tuple[float, float, float]
     vertex: int
     weights: FloatArray
+    radius: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return {"id": self.id, "start": list(self.start), "end": list(self.end), "vertex": self.vertex}
@@ -551,7 +554,10 @@ class SegmentationModel(CommandModel):
         if self._mode == "deform" and p.prior_blend > 0 and self._shape_prior() is not None:
             # the statistical shape model's closest shape (pose + bounded modes), clicks weighted as in the fits
             treated = self._click_free(x) if p.prior_outlier_mm > 0 else None
-            goals = self._prior_goals(goals, y, scores, weights, p.prior_blend, treated)
+            keep = None
+            if push is not None and p.gesture_prior_fade > 0:
+                keep = 1.0 - p.gesture_prior_fade * (1.0 - fade)  # the expert's patches: less statistics
+            goals = self._prior_goals(goals, y, scores, weights, p.prior_blend, treated, keep)
         if push is not None and held:
             goals = np.array(goals)
             goals[held] = y[held]  # a pressed vertex follows its gesture's pull exactly
@@ -604,7 +610,7 @@ class SegmentationModel(CommandModel):
         return ramp
 
     def _prior_goals(self, goals: FloatArray, y: FloatArray, scores: FloatArray, weights: FloatArray | None,
-                     blend: float, treated: FloatArray | None = None) -> FloatArray:
+                     blend: float, treated: FloatArray | None = None, keep: FloatArray | None = None) -> FloatArray:
         """Goals (n, 3) blended toward the shape prior's fit where the image shows little.
 
         The evidence e_i in [0, 1] of vertex i is its best similarity score (clipped; none = 0). The prior
@@ -618,7 +624,8 @@ class SegmentationModel(CommandModel):
         d mm outside the fit (along its normal) keeps the weight factor (1 - (d/c)^2)^2 (Tukey's biweight;
         0 beyond c) in a refit, and its goal moves max(1 - e_i, (d/c)^2) x blend toward the refit, however
         strong its edge. ``treated`` (n,) in [0, 1] scales both per vertex (0 near the expert's clicks,
-        whose word beats the statistics; None = 1 everywhere).
+        whose word beats the statistics; None = 1 everywhere). ``keep`` (n,) in [0, 1] scales the final
+        blend per vertex (``gesture_prior_fade`` inside the gestures' patches; None = 1 everywhere).
         """
         prior = self._shape_prior()
         assert prior is not None
@@ -642,6 +649,8 @@ class SegmentationModel(CommandModel):
                 g_prior = prior.fit(y, w * (1.0 - treat * (1.0 - (1.0 - u * u) ** 2)) + 1e-12)
             u = np.clip(self._outward_distances(y, g_prior) / c, 0.0, 1.0)
             wb = blend * np.maximum(1.0 - ev, treat * u * u)
+        if keep is not None:
+            wb = wb * keep
         return (1.0 - wb[:, None]) * goals + wb[:, None] * g_prior  # type: ignore[no-any-return]
 
     def _outward_distances(self, y: FloatArray, fit: FloatArray) -> FloatArray:
@@ -667,11 +676,15 @@ class SegmentationModel(CommandModel):
         return acc
 
     @staticmethod
-    def _patch_weights(x: FloatArray, vertex: int, radius: float) -> FloatArray:
+    def _patch_weights(x: FloatArray, vertex: int, radius: float, plateau: float = 0.0) -> FloatArray:
         """(n,) in [0, 1]: (1 - (d / radius)^2)^2 of each point's distance d (mm) from ``x[vertex]``, 0
-        beyond ``radius`` mm; ``x`` (n, 3) mm."""
+        beyond ``radius`` mm; ``x`` (n, 3) mm. With ``plateau`` in (0, 1): 1 within plateau x radius, then
+        (1 - t^2)^2 of t = (d - plateau x radius) / ((1 - plateau) x radius)."""
         d = x - x[vertex]
-        return np.clip(1.0 - np.einsum("ij,ij->i", d, d) / (radius * radius), 0.0, None) ** 2  # type: ignore[no-any-return]
+        if plateau <= 0:
+            return np.clip(1.0 - np.einsum("ij,ij->i", d, d) / (radius * radius), 0.0, None) ** 2  # type: ignore[no-any-return]
+        t = np.clip((np.sqrt(np.einsum("ij,ij->i", d, d)) - plateau * radius) / ((1.0 - plateau) * radius), 0.0, 1.0)
+        return (1.0 - t * t) ** 2  # type: ignore[no-any-return]
 
     @staticmethod
     def _overruled(x: FloatArray, vertex: int, radius: float) -> FloatArray:
@@ -708,10 +721,19 @@ class SegmentationModel(CommandModel):
         held: list[int] = []
         own: list[np.ndarray] = []
         for d in self.drags:
-            u = k * (np.asarray(d.end) - x[d.vertex])
-            acc += d.weights[:, None] * u[None, :]
+            end = np.asarray(d.end)
+            u = k * (end - x[d.vertex])
+            along = end - np.asarray(d.start)
+            length = float(np.linalg.norm(along))
+            if p.drag_hold == "plane" and length > 0:
+                # every patch vertex short of the target's plane (normal to the drag) is pushed onto it
+                m = along / length
+                short = np.maximum((end - x) @ m, 0.0)
+                acc += (d.weights * k * short)[:, None] * m[None, :]
+            else:
+                acc += d.weights[:, None] * u[None, :]
             wsum += d.weights
-            wmax = np.maximum(wmax, self._overruled(x, d.vertex, p.gesture_radius_mm))
+            wmax = np.maximum(wmax, self._overruled(x, d.vertex, d.radius or p.gesture_radius_mm))
             held.append(d.vertex)
             own.append(u)
         if self._sides:
@@ -790,7 +812,9 @@ class SegmentationModel(CommandModel):
                 del params[late]
         for late, default in (("appearance", "source"), ("template", "source"), ("prior_fit", "evidence"),
                               ("region_interior_from_mm", 2.0), ("region_interior_to_mm", 8.0),
-                              ("gesture_radius_mm", 12.0), ("side_margin_mm", 1.0), ("prior_fallback", "none")):
+                              ("gesture_radius_mm", 12.0), ("side_margin_mm", 1.0), ("prior_fallback", "none"),
+                              ("drag_radius_factor", 0.0), ("drag_radius_max_mm", 30.0), ("drag_plateau", 0.0),
+                              ("drag_hold", "none"), ("gesture_prior_fade", 0.0)):
             if params.get(late) == default:
                 del params[late]
         state: dict[str, Any] = {
@@ -879,17 +903,29 @@ class SegmentationModel(CommandModel):
         a = self._check_point(start, "drag start")
         b = self._check_point(end, "drag end")
         v = self._nearest_vertex(a)
-        radius = self.params.gesture_radius_mm
+        p = self.params
         gap = float(np.linalg.norm(self._x[v] - a))
-        if gap > radius:
+        if gap > p.gesture_radius_mm:
             raise CommandError(f"drag start {tuple(round(float(c), 2) for c in a)} mm lies {gap:.1f} mm from the "
-                               f"nearest surface vertex, farther than gesture_radius_mm ({radius:g}); a drag "
-                               "starts on the contour")
+                               f"nearest surface vertex, farther than gesture_radius_mm ({p.gesture_radius_mm:g}); "
+                               "a drag starts on the contour")
+        radius = self._drag_radius(a, b)
         gid = self._next_spring_id
         self._next_spring_id += 1
         self._drags[gid] = DragHandle(gid, tuple(float(c) for c in a), tuple(float(c) for c in b),  # type: ignore[arg-type]
-                                      v, self._patch_weights(self._x, v, radius))
+                                      v, self._patch_weights(self._x, v, radius, p.drag_plateau), radius)
         return gid
+
+    def _drag_radius(self, start: np.ndarray, end: np.ndarray) -> float:
+        """A drag's patch radius (mm): ``gesture_radius_mm``, or with ``drag_radius_factor`` > 0 that many
+        mm per mm of the drag's length if more, at most ``drag_radius_max_mm`` (never below
+        ``gesture_radius_mm``)."""
+        p = self.params
+        radius = p.gesture_radius_mm
+        if p.drag_radius_factor > 0:
+            grown = min(p.drag_radius_factor * float(np.linalg.norm(end - start)), p.drag_radius_max_mm)
+            radius = max(radius, grown)
+        return float(radius)
 
     def _cmd_add_side(self, point: Vec3, side: str) -> int:
         """An outside / inside gesture: ``point`` must end on ``side`` of the surface; returns its id."""

@@ -5,9 +5,16 @@ Three gestures, each a recorded command of :class:`~workbench.segmentation.engin
 - point (``add_spring``): the thesis' click, a spring pulling the surface vertex nearest to a boundary
   point onto it;
 - drag (``add_drag``): a press on the contour at ``start`` dragged to ``end``: the patch of surface
-  within ``gesture_radius_mm`` of the press moves with it (smoothly less toward the patch's rim) and the
+  within the drag's radius of the press moves with it (smoothly less toward the patch's rim) and the
   vertex pressed ends on ``end``; inside the patch the image force is faded out, so the shape model fills
-  in the surface between the expert's point and the untouched surface around it;
+  in the surface between the expert's point and the untouched surface around it. The radius is
+  ``gesture_radius_mm``, or ``drag_radius_factor`` times the drag's length if that is more (at most
+  ``drag_radius_max_mm``): a tall bulge is a wide one. With ``drag_hold="plane"`` the patch is held for the
+  rest of the session: every patch vertex still short of the plane through ``end`` normal to the drag is
+  pushed onto it (by its weight), so the bulge is flattened onto the expert's boundary and the image cannot
+  pull it back, while surface already beyond that plane (the other side of a thin part) is left alone;
+  ``drag_plateau`` gives the patch a core that moves fully, and ``gesture_prior_fade`` takes the shape
+  prior's (or the template fallback's) pull off the patch;
 - outside / inside (``add_side``): a voxel that must end outside (inside) the surface; while it lies on
   the wrong side or closer than ``side_margin_mm`` to the surface, the nearest vertex and its patch are
   pushed past it.

@@ -25,6 +25,8 @@ PRIOR_FITS = ("evidence", "uniform")
 PRIOR_FALLBACKS = ("none", "template")
 #: motions of the single cluster in initialisation mode (EngineParams.init_transform)
 TRANSFORMS = ("rigid", "similarity")
+#: what a drag does to its patch after the press (EngineParams.drag_hold)
+DRAG_HOLDS = ("none", "plane")
 
 
 _T = TypeVar("_T")
@@ -217,6 +219,27 @@ class EngineParams:
     side_margin_mm: float = _param(
         1.0, "an outside (inside) point closer than this to the surface, or on the wrong side of it, pushes "
         "the surface this far past it", "mm", gt=0)
+    drag_radius_factor: float = _param(
+        0.0, "a drag's influence radius grows with its length: max(gesture_radius_mm, this x |to - from|), "
+        "capped at drag_radius_max_mm, so a long drag (a tall bulge, which is also a wide one) moves a wide "
+        "enough patch (0 = gesture_radius_mm whatever the length)", ge=0, le=5)
+    drag_radius_max_mm: float = _param(
+        30.0, "the largest influence radius drag_radius_factor may give a drag", "mm", gt=0)
+    drag_plateau: float = _param(
+        0.0, "fraction of a drag's radius within which its patch moves fully with the press; beyond it the "
+        "weight falls as (1 - t^2)^2 to 0 at the radius (0 = (1 - (d / radius)^2)^2 from the press on)", ge=0,
+        lt=1)
+    drag_hold: str = _param(
+        "none", "what a drag does to its patch besides the press: 'none' (the patch follows the pressed "
+        "vertex's remaining gap, and is free once the press is on its target) or 'plane' (for the rest of the "
+        "session each patch vertex still lying short of the plane through the target, normal to the drag, "
+        "is pushed its weight x spring_stiffness of the way onto it: the bulge is flattened onto the expert's "
+        "boundary and held there against the image, while surface already beyond that plane is left alone)",
+        choices=DRAG_HOLDS)
+    gesture_prior_fade: float = _param(
+        0.0, "inside a drag's or an outside / inside gesture's patch the shape prior's (or the template "
+        "fallback's) pull is scaled by 1 - this x the gesture's overruling weight (1 in the patch's core): "
+        "the expert's word there beats the statistics (0 = the prior pulls as everywhere)", ge=0, le=1)
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -285,7 +308,11 @@ EngineParams.__doc__ = (EngineParams.__doc__ or "") + _field_lines()
 #: browser and the evaluation protocol use unless told otherwise. The region measure (the tongue's interior
 #: appearance), 150 clusters, short profiles (L = 20) and half-length image steps; springs with a 20 mm
 #: brush and 1 mm hysteresis; with a statistical shape prior, its appearance model and mean shape, robust to
-#: leaks farther than 5 mm outside it; without a prior, the template itself in its place.
+#: leaks farther than 5 mm outside it; without a prior, the template itself in its place. Drags whose patch
+#: grows with the drag's length (1.5 mm per mm, 12-20 mm), moves fully within 30 % of it and is held on the
+#: plane through the target for the rest of the session, free of the prior's pull (chosen on the development
+#: pairs: the second generator's seeds 0-2 and the hard cohort seed 0; docs/results/segmentation-record.md,
+#: "Gestures that repair").
 VALIDATED_ENGINE: dict[str, Any] = {
     "init_transform": "similarity", "clusters": 150, "similarity": "region", "profile_length": 20,
     "alpha_e": 0.5, "global_blend": 0.0, "min_gain": 0.05,
@@ -293,6 +320,8 @@ VALIDATED_ENGINE: dict[str, Any] = {
     "prior_blend": 0.5, "appearance": "model", "template": "prior_mean", "prior_fit": "uniform",
     "region_interior_from_mm": 6.0, "region_interior_to_mm": 14.0, "prior_outlier_mm": 5.0,
     "min_similarity": 0.65, "prior_fallback": "template",
+    "drag_radius_factor": 1.5, "drag_radius_max_mm": 20.0, "drag_plateau": 0.3, "drag_hold": "plane",
+    "gesture_prior_fade": 1.0,
 }
 #: the validated settings that need a statistical shape prior with an appearance model, and their values
 #: without one (the source's own profiles and shape; the template then stands in for the prior,
