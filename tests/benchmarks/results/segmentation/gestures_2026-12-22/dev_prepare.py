@@ -1,13 +1,17 @@
 """Cache post-automatic models of dev pairs via protocol.run_one (oracle patched to pickle the state)."""
-import sys, pickle, time
+import pickle
+import sys
+import time
 from pathlib import Path
+
 sys.path.insert(0, "/work/main")
 import workbench.segmentation.oracle as O
-from workbench.segmentation.protocol import run_one, plan
-from workbench.segmentation.params import PRIOR_ONLY
 from workbench.imaging.phantom import load_cohort, write_cohort
+from workbench.segmentation.params import PRIOR_ONLY
+from workbench.segmentation.protocol import plan, run_one
 
-out = Path("/tmp/gx/data"); out.mkdir(parents=True, exist_ok=True)
+out = Path("/tmp/gx/data")
+out.mkdir(parents=True, exist_ok=True)
 which = sys.argv[1]
 tasks = []
 if which == "heldout":

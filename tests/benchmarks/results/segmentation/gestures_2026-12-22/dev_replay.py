@@ -1,7 +1,13 @@
 """Replay the oracle's gestures from cached post-automatic states, with variant params / caps; trace each gesture."""
-import sys, pickle, json, time, argparse, copy
+import argparse
+import json
+import pickle
+import sys
+import time
 from pathlib import Path
+
 import numpy as np
+
 sys.path.insert(0, "/work/main")
 from workbench.imaging.io import read_volume
 from workbench.segmentation import metrics as M
@@ -23,7 +29,7 @@ for f in files:
     o0 = d["oracle"]
     labels = read_volume(task["target"]["labels"])
     tv, tf = o0.truth_vertices, o0.truth_faces
-    def measure():
+    def measure(model=model, labels=labels, tv=tv, tf=tf):
         x = model.vertices
         lab = M.rasterize(x, model.faces, labels)
         ab, ba = M.surface_distances(x, tv, model.faces, tf)
@@ -33,7 +39,9 @@ for f in files:
     if pv:
         model.params = model.params.updated(**pv)
     oracle = Oracle(tv, tf, o0.image, budget=a.budget)
-    t0 = time.perf_counter(); c0 = time.process_time(); it0 = model.iteration
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    it0 = model.iteration
     if not a.trace:
         run_oracle(model, oracle, a.cap)
     else:
