@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from workbench.benchdata import artisynth_dir
-from workbench.meshing.quality import QualityRow
+from workbench.fem.mesh import Mesh
+from workbench.meshing.quality import QualityRow, nodal_jacobians
 from workbench.meshing.subject import (
     SubjectModel,
     SubjectOptions,
@@ -49,8 +50,27 @@ SYMMETRY_COUNT_TARGET = 0.10  #: |L - R| / max(L, R) on a symmetric surface
 SYMMETRY_FIBRE_TARGET = 1.0  #: mm, mirrored fibre paths on a symmetric surface
 
 
-def quality_vs_thesis(rows: list[QualityRow], stats: dict[str, float]) -> tuple[str, dict[str, object]]:
-    """Each element type's mean quality next to the thesis' Table 3.1 and the target; text and figures."""
+def pyramid_base_jr(mesh: Mesh) -> float:
+    """Mean pyramid JR with the apex left out (min / max of the four base corners' Jacobians), beside the
+    quality table's JR whose apex Jacobian is the smallest of its four edge triples; nan without pyramids.
+
+    Each apex triple spans the same tetrahedron (apex and three consecutive base corners) as one base
+    corner's, so the apex's value lies within the base corners' range and the two figures agree: JR does
+    not depend on how the apex is treated (smallest triple, mean of the triples, or left out)."""
+    conn = mesh.cells.get("pyr5")
+    if conn is None or not len(conn):
+        return float("nan")
+    J = nodal_jacobians(mesh.nodes, conn, "pyr5")[:, :4]
+    mx = J.max(axis=1)
+    return float(np.mean(np.where(mx > 0, J.min(axis=1) / np.where(mx > 0, mx, 1.0), -1.0)))
+
+
+def quality_vs_thesis(rows: list[QualityRow], stats: dict[str, float],
+                      mesh: Mesh | None = None) -> tuple[str, dict[str, object]]:
+    """Each element type's mean quality next to the thesis' Table 3.1 and the target; text and figures.
+
+    The pyramids' JR takes the apex's Jacobian as the smallest of its four edge triples (the thesis does
+    not say how it treats the apex); with ``mesh``, the mean JR over the base corners alone is added."""
     names = {"tet4": "tetrahedra", "pyr5": "pyramids", "wedge6": "wedges", "hex8": "hexahedra"}
     lines = [f"{'element':<11} {'count':>6} {'measure':>8} {'mean':>7} {'thesis 3.1':>12} {'target':>8} {'met':>4}"]
     out: dict[str, object] = {}
@@ -67,6 +87,10 @@ def quality_vs_thesis(rows: list[QualityRow], stats: dict[str, float]) -> tuple[
         out[r.cell_type] = {"count": r.count, "measure": meas, "mean": r.mean, "worst": r.minimum,
                             "inverted": r.inverted, "thesis": [lo, hi], "target": list(tgt) if tgt else None,
                             "met": met}
+    if mesh is not None and "pyr5" in out:
+        base = pyramid_base_jr(mesh)
+        lines.append(f"pyramids' mean JR with the apex left out (base corners only): {base:.3f}")
+        out["pyr5"]["mean_base_corners_only"] = base  # type: ignore[index]
     inverted = int(sum(r.inverted for r in rows))
     gap = float(stats.get("mean_surface_gap", float("nan")))
     lines.append(f"inverted elements {inverted} (target 0: {'yes' if inverted == 0 else 'no'}); mean surface gap "
@@ -233,7 +257,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(subject.report.format())
         print()
         print("Quality next to the thesis (Table 3.1) and the targets")
-        qtext, qfig = quality_vs_thesis(subject.report.quality, subject.report.mesh_stats)
+        qtext, qfig = quality_vs_thesis(subject.report.quality, subject.report.mesh_stats, subject.model.mesh)
         print(qtext)
         print()
         plane = 0.5 * float(np.min(v[:, 0]) + np.max(v[:, 0]))

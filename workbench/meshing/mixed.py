@@ -11,13 +11,18 @@ Pipeline (all in the surface's unit, mm for segmented tongues):
 4. every boundary cell is replaced by a conforming mixed pattern around a new centre node: the face it
    shares with a regular hexahedron becomes a pyramid base, every other face is split along the diagonal
    through its lowest-numbered node (both neighbours choose the same diagonal, so the mesh stays
-   conforming) and gives two tetrahedra; a boundary cell whose two opposite faces both border regular
-   hexahedra keeps prismatic symmetry and is split into two wedges instead;
+   conforming) and gives two tetrahedra; a boundary cell with an outer side face whose two opposite faces
+   both border boundary cells keeps prismatic symmetry and is split into two wedges instead, where both
+   wedges would keep a Jacobian ratio of at least ``wedge_min_jr`` with the boundary nodes at their
+   closest surface points (a wedge whose outer face lies oblique to the surface is tapered and twisted by
+   the projection of its 4-6 surface nodes; such cells are centre-split);
 5. the nodes on the outer boundary are projected onto the surface;
 6. smart Laplacian smoothing (Freitag & Plassmann 2000): an inner node moves to the mean of its
    neighbours only where the worst scaled Jacobian of its elements does not get worse;
 7. a pattern-search optimisation of every node for the quality table's measures (tetrahedra 1 / AR, the
-   other elements JR), the boundary nodes sliding along the surface;
+   other elements JR), the boundary nodes sliding along the surface (default ``optimiser="surface"``:
+   :func:`workbench.meshing.optimise.optimise_nodes`, moves in the surface's tangent plane, element types
+   weighed alike per node; ``"compass"``: the earlier :meth:`MeshTopology.optimise`);
 8. on a mirror-symmetric surface the node positions are kept exactly symmetric (mean of each node and
    its twin's mirror image, wherever that leaves every element valid).
 """
@@ -75,6 +80,9 @@ def mesh_surface(
     optimise_iterations: int = 12,
     balance_types: bool = False,
     keep_hexes: bool = False,
+    wedge_min_jr: float = 0.75,
+    optimiser: str = "surface",
+    optimiser_weights: Any = "balanced",
     progress=None,
 ) -> MeshingResult:
     """Mesh the inside of a closed surface with hexahedra, wedges, pyramids and tetrahedra.
@@ -95,6 +103,13 @@ def mesh_surface(
         (every type's mean counts alike: better wedges and pyramids, worse tetrahedra).
     keep_hexes: keep the regular hexahedra's nodes where smoothing left them in the optimisation (True),
         or let them move too (False: room for the boundary patterns, hexahedra a little less regular).
+    wedge_min_jr: a boundary cell splits into two wedges only where both would have a Jacobian ratio of at
+        least this with the boundary nodes at their closest surface points (0: wherever the pattern fits);
+        the others are centre-split into pyramids and tetrahedra.
+    optimiser: ``"compass"`` (:meth:`MeshTopology.optimise`: trial moves along +-x, +-y, +-z, surface
+        nodes projected back) or ``"surface"`` (:func:`workbench.meshing.optimise.optimise_nodes`: a
+        rotating frame, surface nodes moved in the surface's tangent plane and projected back, element
+        types weighed by ``optimiser_weights``, ``"balanced"`` by default).
     progress: optional callable ``progress(fraction, message)``.
 
     Returns
@@ -171,7 +186,23 @@ def mesh_surface(
 
     # 4. patterns
     report(0.3, "mixed-element patterns")
-    axis_of = _assign_wedges(nb_idx, nb_kind, is_bcell, np.abs(2 * ci + 1 - 2 * half[0]), cj, ck)
+    wedge_ok = None
+    if wedge_min_jr > 0:
+        # predicted quality of each candidate wedge pair: the grid with its boundary nodes at their closest
+        # surface points (where step 5 takes them); poor pairs are centre-split instead
+        pre_locator = SurfaceLocator(v, f)
+        predicted = grid_nodes.copy()
+        predicted[boundary_node] = pre_locator.closest(grid_nodes[boundary_node])[0]
+        wq = _wedge_pair_quality(hexes, predicted, rank, is_bcell)
+        if _surface_symmetric(pre_locator, box_centre[0], h):
+            # on a mirror-symmetric surface a cell and its mirror image (about the central node plane)
+            # decide together, so that rounding in the closest points cannot break the patterns' symmetry
+            twin = cell_index[2 * half[0] - 1 - ci, cj, ck]
+            has = twin >= 0
+            wq[has] = np.minimum(wq[has], wq[twin[has]])
+        wedge_ok = wq >= wedge_min_jr
+    axis_of = _assign_wedges(nb_idx, nb_kind, is_bcell, np.abs(2 * ci + 1 - 2 * half[0]), cj, ck,
+                             allowed=wedge_ok)
     reg = ~is_bcell
     b_cells = np.flatnonzero(is_bcell)
     n_grid = len(grid_nodes)
@@ -247,8 +278,23 @@ def mesh_surface(
         on_hex[cells_out["hex8"].ravel() if ("hex8" in cells_out and keep_hexes) else []] = True
         counts = {t: len(c) for t, c in cells_out.items()}
         weights = {t: sum(counts.values()) / (len(counts) * n) for t, n in counts.items()} if balance_types else None
-        nodes = topo.optimise(nodes, on_hex, surf_nodes, lambda p: locator.closest(p)[0], optimise_iterations,
-                              0.1 * h, type_weights=weights)
+        if optimiser == "surface":
+            from workbench.meshing.optimise import optimise_nodes
+
+            normals = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+            normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+
+            def locate(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                pts, _, tri = locator.closest(p)
+                return pts, normals[tri]
+
+            nodes = optimise_nodes(topo, nodes, on_hex, surf_nodes, locate, optimise_iterations, 0.1 * h,
+                                   type_weights=weights if balance_types else optimiser_weights)
+        elif optimiser == "compass":
+            nodes = topo.optimise(nodes, on_hex, surf_nodes, lambda p: locator.closest(p)[0], optimise_iterations,
+                                  0.1 * h, type_weights=weights)
+        else:
+            raise InputError(f"optimiser must be 'compass' or 'surface', got {optimiser!r}", "optimiser")
         if partner is not None:
             nodes = _keep_valid(topo, nodes, _symmetrised(nodes, partner, box_centre[0]))
         target[surf_nodes] = locator.closest(nodes[surf_nodes])[0]
@@ -266,6 +312,17 @@ def mesh_surface(
     stats["inverted"] = float(sum(r.inverted for r in table))
     report(1.0, "done")
     return MeshingResult(mesh, table, h, stats)
+
+
+def _surface_symmetric(surface: SurfaceLocator, plane_x: float, h: float) -> bool:
+    """Whether every mirrored vertex (about x = ``plane_x``) of a sample of the surface lies within
+    1e-4 ``h`` of it (the test of :func:`_mirror_partners`)."""
+    from workbench.meshing.symmetry import mirror_points
+
+    sv = np.asarray(surface.vertices)
+    sample = sv[:: max(1, len(sv) // 4000)]
+    _, d, _ = surface.closest(mirror_points(sample, plane_x))
+    return bool(np.max(d) <= 1e-4 * h)
 
 
 def _mirror_partners(nodes: np.ndarray, surface: SurfaceLocator, plane_x: float, h: float) -> np.ndarray | None:
@@ -307,7 +364,26 @@ def _face_axis(fidx: int) -> int:
     return fidx // 2
 
 
-def _assign_wedges(nb_idx: np.ndarray, nb_kind: np.ndarray, is_bcell: np.ndarray, *order_keys: np.ndarray) -> np.ndarray:
+def _wedge_pair_quality(hexes: np.ndarray, nodes: np.ndarray, rank: np.ndarray, is_bcell: np.ndarray) -> np.ndarray:
+    """(cells, 3) the smaller JR of the two wedges each boundary cell would split into along each axis, at
+    node positions ``nodes`` (-1 for the other cells, and where a wedge would be tangled)."""
+    out = -np.ones((len(hexes), 3))
+    cells = np.flatnonzero(is_bcell)
+    for axis in range(3):
+        face = hexes[cells][:, _HEX_FACES[2 * axis]]
+        alt = np.argmin(rank[face], axis=1) % 2 == 1
+        worst = np.full(len(cells), np.inf)
+        for table, sel in ((_WEDGE_SPLITS, ~alt), (_WEDGE_SPLITS_ALT, alt)):
+            for half in table[axis]:
+                conn = hexes[cells[sel]][:, half]
+                jr = jacobian_ratio(nodes, conn, "wedge6")
+                worst[sel] = np.minimum(worst[sel], jr)
+        out[cells, axis] = worst
+    return out
+
+
+def _assign_wedges(nb_idx: np.ndarray, nb_kind: np.ndarray, is_bcell: np.ndarray, *order_keys: np.ndarray,
+                   allowed: np.ndarray | None = None) -> np.ndarray:
     """Choose the boundary cells that split into two wedges, and along which axis (-1: none).
 
     A boundary cell may split along axis a (its two faces normal to a become the wedges' triangle pairs)
@@ -329,6 +405,8 @@ def _assign_wedges(nb_idx: np.ndarray, nb_kind: np.ndarray, is_bcell: np.ndarray
                 continue
             sides = [i for i in range(6) if _face_axis(i) != axis]
             if not np.any(nb_kind[c, sides] == 0):
+                continue
+            if allowed is not None and not allowed[c, axis]:
                 continue
             nbs = nb_idx[c]
             if np.any([(nb >= 0 and axis_of[nb] >= 0 and axis_of[nb] != axis) for nb in nbs]):
