@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 import scipy.ndimage as ndi
+import scipy.sparse as sp
 
 from workbench.errors import InputError
 from workbench.fem.mesh import Mesh
@@ -471,8 +472,6 @@ class MeshTopology:
     """
 
     def __init__(self, n_nodes: int, cells: dict[str, np.ndarray], order: np.ndarray | None = None) -> None:
-        import scipy.sparse as sp
-
         self.cells = cells
         self.types = list(cells)
         offsets = np.cumsum([0] + [len(cells[t]) for t in self.types])
@@ -578,6 +577,26 @@ class MeshTopology:
                 out.append(np.where(bad, -1.0, jacobian_ratio(x, conn, t)))
         return np.concatenate(out)
 
+    def colour_groups(self, fixed: np.ndarray
+                      ) -> list[tuple[np.ndarray, np.ndarray, sp.csr_matrix, dict[str, np.ndarray]]]:
+        """Per colour with free nodes: (its free nodes (m,), their elements' global indices (e,) sorted,
+        the (m, e) node-element incidence among them, those elements' connectivity per type (types with
+        none left out, each in global order)). ``fixed``: (n,) bool."""
+        offsets = np.cumsum([0] + [len(self.cells[t]) for t in self.types])
+        out = []
+        for col in range(self.n_colours):
+            members = np.flatnonzero((self.colour == col) & ~fixed)
+            if not len(members):
+                continue
+            inc = self.incidence[members]
+            elems = np.unique(inc.indices)
+            local = sp.csr_matrix((inc.data, np.searchsorted(elems, inc.indices), inc.indptr),
+                                  shape=(len(members), len(elems)))
+            sub = {t: self.cells[t][elems[(elems >= offsets[i]) & (elems < offsets[i + 1])] - offsets[i]]
+                   for i, t in enumerate(self.types)}
+            out.append((members, elems, local, {t: c for t, c in sub.items() if len(c)}))
+        return out
+
     def optimise(self, x: np.ndarray, fixed: np.ndarray, surface: np.ndarray, project, iterations: int,
                  step: float, worst_weight: float = 2.0, worst_cap: float = 0.3, shrink: float = 0.7,
                  type_weights: dict[str, float] | None = None) -> np.ndarray:
@@ -592,25 +611,11 @@ class MeshTopology:
         ``type_weights``: element type -> weight of its elements in the incident mean (default 1; e.g. the
         inverse of each type's count, so that every type's mean quality counts alike).
         """
-        import scipy.sparse as sp
-
         x = x.copy()
-        offsets = np.cumsum([0] + [len(self.cells[t]) for t in self.types])
         passes = []  # per colour: its free nodes, and a view of their elements (members x elements incidence)
-        for col in range(self.n_colours):
-            members = np.flatnonzero((self.colour == col) & ~fixed)
-            if not len(members):
-                continue
-            inc = self.incidence[members]
-            elems = np.unique(inc.indices)
-            local = sp.csr_matrix((inc.data, np.searchsorted(elems, inc.indices), inc.indptr),
-                                  shape=(len(members), len(elems)))
-            sub = {t: self.cells[t][elems[(elems >= offsets[i]) & (elems < offsets[i + 1])] - offsets[i]]
-                   for i, t in enumerate(self.types)}
-            wv = np.concatenate([np.full(len(c), (type_weights or {}).get(t, 1.0)) for t, c in sub.items()
-                                 if len(c)])
-            passes.append((members, MeshTopology._view({t: c for t, c in sub.items() if len(c)}, local),
-                           local, wv, local @ wv))
+        for members, _, local, sub in self.colour_groups(fixed):
+            wv = np.concatenate([np.full(len(c), (type_weights or {}).get(t, 1.0)) for t, c in sub.items()])
+            passes.append((members, MeshTopology._view(sub, local), local, wv, local @ wv))
         dirs = np.vstack([np.eye(3), -np.eye(3)])
         steps = np.full(len(x), float(step))
         for _ in range(iterations):

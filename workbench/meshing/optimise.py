@@ -84,20 +84,9 @@ def optimise_nodes(
     fixed = np.asarray(fixed, dtype=bool)
     surface = np.asarray(surface, dtype=bool)
     types = topo.types
-    offsets = np.cumsum([0] + [len(topo.cells[t]) for t in types])
     elem_type = np.concatenate([np.full(len(topo.cells[t]), i) for i, t in enumerate(types)])
     passes = []
-    for col in range(topo.n_colours):
-        members = np.flatnonzero((topo.colour == col) & ~fixed)
-        if not len(members):
-            continue
-        inc = topo.incidence[members]
-        elems = np.unique(inc.indices)
-        local = sp.csr_matrix((np.ones(len(inc.indices)), np.searchsorted(elems, inc.indices), inc.indptr),
-                              shape=(len(members), len(elems)))
-        sub = {t: topo.cells[t][elems[(elems >= offsets[i]) & (elems < offsets[i + 1])] - offsets[i]]
-               for i, t in enumerate(types)}
-        sub = {t: c for t, c in sub.items() if len(c)}
+    for members, elems, local, sub in topo.colour_groups(fixed):
         etype = elem_type[elems]  # in the order of ``sub``'s concatenation (elements sorted by global index)
         if type_weights == "balanced":
             # per node: weight of an element = 1 / (number of the node's elements of its type)
