@@ -12,7 +12,7 @@ import pytest
 
 from workbench.app import geometry as geo
 
-from .browser_helpers import CHROMIUM, FLAGS
+from .browser_helpers import CHROMIUM, open_page
 from .browser_helpers import idle as _idle
 from .browser_helpers import wait as _wait
 from .conftest import make_app
@@ -31,23 +31,15 @@ def _headless_membership_matches(editor) -> None:
 def test_drag_a_control_point_on_the_gizmo_mirror_and_undo(tmp_path):
     if not (os.path.exists(CHROMIUM) or shutil.which("chromium")):
         pytest.skip("chromium is not installed")
-    sync_api = pytest.importorskip("playwright.sync_api")
+    pytest.importorskip("playwright.sync_api")
     from workbench.muscles.editing import mirror_points
     from workbench.sessions import replay
 
     app, panels = make_app(tmp_path / "app")
     m = panels.modelling
-    pw = sync_api.sync_playwright().start()
-    ctx = pw.chromium.launch_persistent_context(str(tmp_path / "chromium"), executable_path=CHROMIUM,
-                                                headless=True, args=FLAGS, viewport={"width": 1280, "height": 800})
+    pw, ctx, page, client = open_page(app, tmp_path / "chromium",
+                                      on_failure=lambda: (panels.close(), app.stop()))
     try:
-        page = ctx.new_page()
-        page.goto(app.url)
-        page.wait_for_selector("canvas", state="visible", timeout=30000)
-        assert _wait(page, lambda: len(app.server.get_clients()) > 0)
-        client = next(iter(app.server.get_clients().values()))
-        assert _wait(page, lambda: client.camera is not None and client.camera.fov > 0)
-        _idle(page)
         page.get_by_role("tab", name="Model").click()
         m.source.value = "built-in generic model"
         page.get_by_role("button", name="Build FE model").click()
