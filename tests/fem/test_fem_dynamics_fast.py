@@ -58,6 +58,31 @@ def test_stale_factor_solver_matches_direct_solves_over_a_matrix_sequence() -> N
     assert solver.iterations > 0
 
 
+def test_stale_factor_solver_refreshes_by_counted_cost() -> None:
+    """The refresh is decided on counted work, not on the clock: the same sequence gives the same
+    factorisations and bit-identical answers twice; a factorisation priced beyond any solve is kept
+    throughout, one priced at nothing is refreshed as soon as a matrix's solves cost more than the mean
+    (every second matrix here: the exact solve after a refresh costs one column, CG on the next more)."""
+    L = _laplacian(7)
+    n = L.shape[0]
+
+    def run(**kw: float) -> tuple[int, np.ndarray]:
+        rng = np.random.default_rng(5)
+        solver = StaleFactorSolver(rtol=1e-12, refactor_after=1000, **kw)
+        xs = []
+        for k in range(6):
+            A = sp.csr_matrix(L + sp.diags(0.2 + 0.1 * k + 0.01 * rng.random(n)))
+            xs.append(solver.solver(A)(rng.normal(size=n)))
+        return solver.factorizations, np.concatenate(xs)
+
+    f1, x1 = run()
+    f2, x2 = run()
+    assert f1 == f2 and np.array_equal(x1, x2)
+    cheap, dear = run(factor_cost=0.0)[0], run(factor_cost=1e12)[0]
+    assert dear == 1
+    assert cheap == 3 and dear <= f1 <= cheap
+
+
 def test_stale_factor_solver_handles_an_indefinite_matrix() -> None:
     """CG cannot solve an indefinite matrix: the solver factorises it (LU) and solves directly."""
     L = _laplacian(5)

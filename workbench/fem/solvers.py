@@ -14,7 +14,6 @@ region). On failure (an inverted element, no convergence) they raise
 from __future__ import annotations
 
 import logging
-import time
 import weakref
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
@@ -96,16 +95,20 @@ class StaleFactorSolver:
     ``rtol`` per column (the columns are iterated together: one multi-column back-substitution and one
     sparse product per iteration). The factorisation (sparse Cholesky, or LU when A is not positive
     definite) is of an earlier A of the same shape. It is refreshed at the next matrix when the solves
-    of the last one cost more CPU time than the mean per matrix since the factorisation, the
-    factorisation included (the refresh that minimises the mean cost while the solves grow dearer as
-    the matrices drift; a factorisation of the 2500-dof tongue costs about a hundred back-substitutions),
+    of the last one cost more than the mean per matrix since the factorisation, the factorisation
+    included (the refresh that minimises the mean cost while the solves grow dearer as the matrices
+    drift). Costs are counted, not timed, so the same run makes the same choices on any machine: one
+    back-substituted column is 1, a factorisation ``factor_cost`` (a factorisation of the 2500-dof tongue
+    costs about a hundred back-substitutions),
     or when a solve needed more than ``refactor_after`` iterations; at once (then solving directly) when
     CG meets non-positive curvature or does not converge in ``max_iter`` iterations; and while the kept
     factors are LU ones (back to Cholesky as soon as A is positive definite again).
     """
 
-    def __init__(self, rtol: float = 1e-10, max_iter: int = 40, refactor_after: int = 25) -> None:
+    def __init__(self, rtol: float = 1e-10, max_iter: int = 40, refactor_after: int = 25,
+                 factor_cost: float = 100.0) -> None:
         self.rtol = rtol
+        self.factor_cost = factor_cost
         self.max_iter = max_iter
         self.refactor_after = refactor_after
         self.factorizations = 0
@@ -114,19 +117,23 @@ class StaleFactorSolver:
         self._factor: Callable[[np.ndarray], np.ndarray] | None = None
         self._shape: tuple[int, int] | None = None
         self._stale = False
-        #: CPU s of the factorisation, of the solves since it, of the current matrix's solves; matrices
+        #: cost (back-substituted columns) of the factorisation, of the solves since it, of the current
+        #: matrix's solves; matrices since the factorisation
         self._costs = [0.0, 0.0, 0.0]
         self._matrices = 0
-        self._factored_at = 0.0
 
     def _refactor(self, A: sp.csr_matrix) -> Callable[[np.ndarray], np.ndarray]:
-        c0 = time.process_time()
-        self._factor = factorize(A)
-        self._factored_at = time.process_time()
-        self._costs = [self._factored_at - c0, 0.0, 0.0]
+        raw = factorize(A)
+
+        def counted(b: np.ndarray) -> np.ndarray:
+            self._costs[2] += 1.0 if b.ndim == 1 else float(b.shape[1])
+            return raw(b)
+
+        self._factor = counted
+        self._costs = [self.factor_cost, 0.0, 0.0]
         self._matrices = 0
         self._shape = A.shape
-        self._stale = not getattr(self._factor, "cholesky", False)
+        self._stale = not getattr(raw, "cholesky", False)
         self.factorizations += 1
         return self._factor
 
@@ -148,13 +155,7 @@ class StaleFactorSolver:
         state = {"exact": exact}
 
         def solve(b: np.ndarray) -> np.ndarray:
-            c0 = time.process_time()
-            try:
-                return _solve(np.asarray(b, dtype=np.float64))
-            finally:  # a factorisation inside (CG failed) is the factorisation's cost
-                self._costs[2] += time.process_time() - max(c0, self._factored_at)
-
-        def _solve(b: np.ndarray) -> np.ndarray:
+            b = np.asarray(b, dtype=np.float64)
             self.solves += 1
             f = state["exact"]
             if f is not None:
