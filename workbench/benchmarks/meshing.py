@@ -30,10 +30,12 @@ from workbench.benchdata import add_artisynth_argument, artisynth_dir
 from workbench.fem.mesh import Mesh
 from workbench.meshing.quality import QualityRow, nodal_jacobians
 from workbench.meshing.subject import (
+    FINE_ELEMENT_MM,
     SubjectModel,
     SubjectOptions,
     boundary_surface,
     build_subject_model,
+    default_min_fill,
     load_generic,
 )
 from workbench.meshing.symmetry import PairFigures, bundle_pairs, format_pairs, symmetric_surface
@@ -233,10 +235,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--no-artisynth", action="store_true", help="skip the ArtiSynth case")
     ap.add_argument("--figures", help="write PNG figures of the first case into this folder")
     ap.add_argument("--json", help="write the figures as JSON to this file")
-    ap.add_argument("--min-fill", type=float, default=SubjectOptions.min_fill,
-                    help=f"meshing's cell removal threshold (default {SubjectOptions.min_fill})")
+    ap.add_argument("--min-fill", type=float, default=None,
+                    help="meshing's cell removal threshold (default: from the element size, 0.5 up to "
+                         f"{FINE_ELEMENT_MM:g} mm, else 0.3)")
     ap.add_argument("--no-response", action="store_true", help="skip the GGP forward simulations")
     args = ap.parse_args(argv)
+    if args.min_fill is None:
+        args.min_fill = default_min_fill(args.size)
     generic = load_generic("builtin")
     opts = SubjectOptions(element_size=args.size, iterations=args.iterations, min_fill=args.min_fill)
     results: list[dict[str, object]] = []

@@ -80,8 +80,9 @@ Progress = Callable[[float, str], None]
 class SubjectOptions:
     """Parameters of :func:`build_subject_model` (lengths in mm).
 
-    element_size: FEmesh element size. min_fill: meshing's cell removal threshold (0.3 here: 0.5 gives
-        better tetrahedra at 5 mm but too few cells at coarse sizes, e.g. 9 mm, for a faithful response).
+    element_size: FEmesh element size. min_fill: meshing's cell removal threshold; None (default) picks
+        it from the element size (:func:`default_min_fill`: 0.5 up to 6 mm, where it gives tetrahedra
+        of the thesis' quality, 0.3 above, where 0.5 leaves too few cells for a faithful response).
     lattice_divisions: registration lattice spacings as fractions 1/d of the target's extent, coarse to fine.
     iterations: closest-point iterations per lattice. smoothness: membrane weight of the registration.
     min_quality: smallest scaled Jacobian a registration move may leave (> 0 keeps every Jacobian positive).
@@ -94,7 +95,7 @@ class SubjectOptions:
     """
 
     element_size: float = 5.0
-    min_fill: float = 0.3
+    min_fill: float | None = None
     lattice_divisions: tuple[float, ...] = (2.0, 4.0, 8.0, 16.0)
     iterations: int = 4
     smoothness: float = 0.05
@@ -117,6 +118,19 @@ class SubjectOptions:
             raise InputError(f"resample spacing must be positive, got {self.resample_mm}", "resample_mm")
         if self.fixed_distance is not None and not self.fixed_distance > 0:
             raise InputError(f"fixed distance must be positive, got {self.fixed_distance}", "fixed_distance")
+
+
+FINE_ELEMENT_MM = 6.0
+"""Largest element size (mm) meshed with the stricter cell removal threshold of :func:`default_min_fill`."""
+
+
+def default_min_fill(element_size: float) -> float:
+    """Cell removal threshold (inside fraction, 0..1) for an element size in mm.
+
+    0.5 up to :data:`FINE_ELEMENT_MM`: boundary cells less than half inside are dropped and the surface is
+    reached by the conforming tetrahedra, which keeps their mean aspect ratio at the thesis' 2.34-2.47 (Table
+    3.1) at 5 mm. 0.3 for coarser meshes, whose few cells must keep the tongue's volume."""
+    return 0.5 if element_size <= FINE_ELEMENT_MM else 0.3
 
 
 # ----------------------------------------------------------------------------------------------- target
@@ -719,7 +733,8 @@ def build_subject_model(
     timings["target"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    meshed: MeshingResult = mesh_surface(tv, tf, opt.element_size, min_fill=opt.min_fill, progress=stage(0.02, 0.2))
+    fill = default_min_fill(opt.element_size) if opt.min_fill is None else opt.min_fill
+    meshed: MeshingResult = mesh_surface(tv, tf, opt.element_size, min_fill=fill, progress=stage(0.02, 0.2))
     timings["meshing"] = time.perf_counter() - t0
     femesh = meshed.mesh
 
