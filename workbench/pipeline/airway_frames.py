@@ -46,19 +46,32 @@ N_STATIONS = 40
 N_SECTIONS = 36
 #: sampling step (mm) and radius (mm) of a section plane
 PLANE_STEP_MM = 0.5
-PLANE_RADIUS_MM = 25.0
+PLANE_RADIUS_MM = 35.0
+#: the end planes lie this far (mm) inside the centre line's ends
+END_INSET_MM = 2.0
+#: centre-line refinement: passes, and the spacing (mm) of its section planes
+REFINE_ITERATIONS = 3
+REFINE_SPACING_MM = 2.0
 #: Gaussian smoothing (mm) of the geodesic path into the centre line
 LINE_SIGMA_MM = 6.0
-#: pure tissue lies this far (mm) from the air (beyond the thick slices' partial volume)
+#: pure tissue lies this far (mm) from the air (beyond the thick slices' partial volume), when the image's
+#: voxel size is not given
 TISSUE_MM = 7.0
-#: an image section is grown by this much (mm) to take in its partial-volume rim
+#: an image section is grown by this much (mm) to take in its partial-volume rim (idem)
 GROW_MM = 3.0
+#: the reach of the image's blur from the air, in voxel sizes of the acquired image along each axis: a
+#: voxel of size h averages over h and trilinear resampling spreads it over h more, so the air's partial
+#: volume ends 1.5 h beyond it (9 mm across 6 mm slices, 2.8 mm in a 1.875 mm plane). The image's areas sum
+#: the air fraction over the section's part of this reach, and pure tissue lies beyond it
+PV_REACH = 1.5
 #: the image's air threshold as a fraction of :func:`workbench.imaging.airway.air_threshold` (half-way
 #: between air and soft tissue): the darker tissues (tongue, bone) border the air too. Chosen with
 #: GROW_MM on frames 0 and 16 of the seed-0 cine (F1 error 0-1 % there, against 8-17 % at 1.0)
 THRESHOLD_FRACTION = 0.3
 #: margin (mm) kept around the air when the grid is cropped
 CROP_MM = 15.0
+#: an end point is the centroid of the air within this distance (mm) of the extreme (lowest, most anterior)
+END_SLAB_MM = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,13 +127,16 @@ def air_mask(volume: Volume, threshold: float) -> np.ndarray:
     return np.asarray(lab == int(np.argmax(sizes)))
 
 
-def _ends(volume: Volume, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(glottis, lips) (3,) mm: the lowest (min z) and the most anterior (max y) air voxels of ``mask``."""
+def _ends(volume: Volume, mask: np.ndarray, slab_mm: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(glottis, lips) (3,) mm: the centroids of the lowest (min z) and of the most anterior (max y) air
+    voxels of ``mask``, those within ``slab_mm`` (default :data:`END_SLAB_MM`) of the extreme: the middle of
+    each opening rather than its few outermost voxels."""
+    slab = END_SLAB_MM if slab_mm is None else float(slab_mm)
     ijk = np.argwhere(mask).astype(float)
     w = volume.voxel_to_world(ijk)
-    low = w[:, 2] <= w[:, 2].min() + 1.0
+    low = w[:, 2] <= w[:, 2].min() + slab
     glottis = w[low].mean(axis=0)
-    front = w[:, 1] >= w[:, 1].max() - 1.0
+    front = w[:, 1] >= w[:, 1].max() - slab
     lips = w[front].mean(axis=0)
     return glottis, lips
 
@@ -132,77 +148,190 @@ def centre_line(path: np.ndarray, sigma_mm: float = LINE_SIGMA_MM, n: int = 120)
     return np.asarray(smooth_polyline(np.asarray(path, dtype=float) * 1e-3, sigma_mm * 1e-3, n) * 1e3)
 
 
-def area_function_of_mask(tract: np.ndarray, affine: np.ndarray, line: np.ndarray, n_stations: int = N_STATIONS,
-                          fraction: np.ndarray | None = None, grow_mm: float = 0.0) -> tuple[FloatArray, FloatArray]:
-    """Stations (n,) mm (arc length from the glottis end) and areas (n,) mm^2 of the tract mask (I, J, K)
-    bool on ``affine`` cut by planes normal to ``line`` (k, 3) mm. Each plane is sampled on a square grid
-    (:data:`PLANE_STEP_MM`, within :data:`PLANE_RADIUS_MM`) by trilinear interpolation of the mask; the
-    section is the 2D component (value > 0.5) nearest the line's point, grown by ``grow_mm``; its area
-    is the sum of the samples of ``fraction`` (I, J, K) float 0..1 (default: the mask itself) over it times
-    the sample area. The end planes are taken 2 mm inside the line's ends."""
+def section_planes(line: np.ndarray, n_stations: int = N_STATIONS, inset_mm: float = END_INSET_MM
+                   ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Stations (n,) mm (arc length from the line's first point), their points (n, 3) mm and unit tangents
+    (n, 3) of ``n_stations`` planes evenly spaced along ``line`` (k, 3) mm, the end ones ``inset_mm``
+    inside its ends."""
     from workbench.acoustics.tubemesh import transported_frames
 
-    seg = np.linalg.norm(np.diff(line, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    stations = np.linspace(2.0, s[-1] - 2.0, n_stations)
+    line = np.asarray(line, dtype=float)
+    s = _arc_length(line)
+    if s[-1] <= 2.0 * inset_mm:
+        raise InputError(f"the centre line is {s[-1]:.1f} mm long, too short for its end insets", "line")
+    stations = np.linspace(inset_mm, s[-1] - inset_mm, n_stations)
     pts = np.column_stack([np.interp(stations, s, line[:, j]) for j in range(3)])
     t_all, _, _ = transported_frames(line)
     tan = np.column_stack([np.interp(stations, s, t_all[:, j]) for j in range(3)])
     tan /= np.linalg.norm(tan, axis=1, keepdims=True)
-    g = np.arange(-PLANE_RADIUS_MM, PLANE_RADIUS_MM + 1e-9, PLANE_STEP_MM)
+    return stations, pts, tan
+
+
+def _arc_length(line: np.ndarray) -> FloatArray:
+    """(k,) mm: cumulative arc length of the polyline (k, 3), 0 at its first point."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+
+
+def _plane_axes(t: np.ndarray) -> tuple[FloatArray, FloatArray]:
+    """Two unit vectors (3,) spanning the plane normal to the unit vector ``t`` (3,)."""
+    ref = np.array([1.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    a = ref - t * (ref @ t)
+    a /= np.linalg.norm(a)
+    return a, np.cross(t, a)
+
+
+def plane_sections(mask: np.ndarray, affine: np.ndarray, line: np.ndarray, stations: np.ndarray,
+                   points: np.ndarray, tangents: np.ndarray, *, fraction: np.ndarray | None = None,
+                   reach: np.ndarray | None = None, radius_mm: float = PLANE_RADIUS_MM,
+                   step_mm: float = PLANE_STEP_MM, slab_mm: float | None = None
+                   ) -> tuple[FloatArray, FloatArray]:
+    """Areas (n,) mm^2 and centroids (n, 3) mm of the sections of the air ``mask`` (I, J, K) bool on
+    ``affine`` by the planes through ``points`` (n, 3) mm normal to ``tangents`` (n, 3), at arc lengths
+    ``stations`` (n,) mm along ``line`` (k, 3) mm.
+
+    Each plane is sampled on a square grid (``step_mm``, within ``radius_mm``) by trilinear interpolation.
+    Only the plane's own slab of the tract is kept: the samples whose nearest point of ``line`` lies within
+    ``slab_mm`` (default: the stations' spacing) of the station along the line, so that at a bend a plane
+    does not run on into another stretch of the tract, nor into a branch leaving along the line. The
+    section is the 2D component of the mask (> 0.5) in the slab nearest the station's point; its centroid
+    is the mask-weighted mean of its samples. Its area is the mask's sum over it times the sample area or,
+    with ``fraction`` (I, J, K) float (the air fraction of every voxel), the sum of ``fraction`` over the
+    2D component of ``reach`` (I, J, K) bool (> 0.5, in the slab) holding the section: the partial-volume
+    rim round the air in which the fraction is counted. No section: area 0, centroid the station's point.
+    """
+    from scipy.spatial import cKDTree
+
+    line = np.asarray(line, dtype=float)
+    s_line = _arc_length(line)
+    n_dense = max(int(np.ceil(s_line[-1] / (0.25 * step_mm))), 2)
+    s_dense = np.linspace(0.0, s_line[-1], n_dense)
+    dense = np.column_stack([np.interp(s_dense, s_line, line[:, j]) for j in range(3)])
+    tree = cKDTree(dense)
+    stations = np.asarray(stations, dtype=float)
+    if slab_mm is None:
+        slab_mm = float(np.median(np.diff(stations))) if stations.size > 1 else float(s_line[-1])
+    g = np.arange(-radius_mm, radius_mm + 1e-9, step_mm)
     uu, vv = np.meshgrid(g, g, indexing="ij")
-    inv = np.linalg.inv(affine)
-    field = tract.astype(np.float32)
-    frac = field if fraction is None else np.asarray(fraction, dtype=np.float32)
-    grow = int(round(grow_mm / PLANE_STEP_MM))
-    areas = np.zeros(n_stations)
     centre = len(g) // 2
-    for i, (p, t) in enumerate(zip(pts, tan, strict=True)):
-        ref = np.array([1.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        a = ref - t * (ref @ t)
-        a /= np.linalg.norm(a)
-        b = np.cross(t, a)
+    inv = np.linalg.inv(affine)
+    field = mask.astype(np.float32)
+    frac = None if fraction is None else np.asarray(fraction, dtype=np.float32)
+    rfield = None if reach is None else np.asarray(reach, dtype=np.float32)
+    areas = np.zeros(stations.size)
+    cents = np.asarray(points, dtype=float).copy()
+    cell = step_mm**2
+    for i, (s_i, p, t) in enumerate(zip(stations, points, tangents, strict=True)):
+        a, b = _plane_axes(np.asarray(t, dtype=float))
         world = p + uu[..., None] * a + vv[..., None] * b
-        ijk = world.reshape(-1, 3) @ inv[:3, :3].T + inv[:3, 3]
-        val = ndi.map_coordinates(field, ijk.T, order=1, mode="constant", cval=0.0).reshape(uu.shape)
-        lab, n = ndi.label(val > 0.5)
+        flat = world.reshape(-1, 3)
+        ijk = (flat @ inv[:3, :3].T + inv[:3, 3]).T
+        val = ndi.map_coordinates(field, ijk, order=1, mode="constant", cval=0.0).reshape(uu.shape)
+        rv = None
+        if frac is not None and rfield is not None:
+            rv = ndi.map_coordinates(rfield, ijk, order=1, mode="constant", cval=0.0).reshape(uu.shape)
+        cand = (val > 0.5) if rv is None else (val > 0.5) | (rv > 0.5)
+        slab = np.zeros(uu.shape, dtype=bool)
+        if cand.any():
+            near_s = s_dense[tree.query(flat[cand.ravel()])[1]]
+            slab[cand] = np.abs(near_s - s_i) <= slab_mm
+        lab, n = ndi.label((val > 0.5) & slab)
         if n == 0:
             continue
         where = np.argwhere(lab > 0)
-        near = where[int(np.argmin(np.sum((where - centre) ** 2, axis=1)))]
-        comp = lab == lab[near[0], near[1]]
-        if fraction is None:
-            areas[i] = float(val[comp].sum() * PLANE_STEP_MM**2)
+        pick = where[int(np.argmin(np.sum((where - centre) ** 2, axis=1)))]
+        comp = lab == lab[pick[0], pick[1]]
+        w = val[comp]
+        cents[i] = (world[comp] * w[:, None]).sum(axis=0) / w.sum()
+        if frac is None:
+            areas[i] = float(w.sum() * cell)
             continue
-        if grow > 0:
-            comp = ndi.binary_dilation(comp, iterations=grow)
-        fv = ndi.map_coordinates(frac, ijk.T, order=1, mode="constant", cval=0.0).reshape(uu.shape)
-        areas[i] = float(fv[comp].sum() * PLANE_STEP_MM**2)
+        region = comp
+        if rv is not None:
+            rlab, _ = ndi.label(((rv > 0.5) & slab) | comp)
+            region = rlab == rlab[pick[0], pick[1]]
+        fv = ndi.map_coordinates(frac, ijk, order=1, mode="constant", cval=0.0).reshape(uu.shape)
+        areas[i] = float(fv[region].sum() * cell)
+    return areas, cents
+
+
+def refine_centre_line(mask: np.ndarray, affine: np.ndarray, line: np.ndarray, *,
+                       iterations: int = REFINE_ITERATIONS, spacing_mm: float = REFINE_SPACING_MM,
+                       sigma_mm: float = LINE_SIGMA_MM, n: int = 120) -> FloatArray:
+    """(n, 3) mm: ``line`` (k, 3) mm moved to the middle of the air ``mask`` (I, J, K) bool on ``affine``:
+    ``iterations`` times, the centroids of the sections normal to the line every ``spacing_mm``
+    (:func:`plane_sections`) become its inner points, the ends kept, and the result is smoothed
+    (Gaussian over arc length, ``sigma_mm``). A geodesic path hugs the inner side of every bend; the planes
+    normal to it cut the tube obliquely there, and the centroids pull it back to the middle."""
+    from workbench.acoustics.airway import smooth_polyline
+
+    cur = np.asarray(line, dtype=float)
+    for _ in range(iterations):
+        length = float(_arc_length(cur)[-1])
+        k = max(int(round(length / spacing_mm)) + 1, 3)
+        stations, pts, tan = section_planes(cur, k, inset_mm=0.0)
+        areas, cents = plane_sections(mask, affine, cur, stations[1:-1], pts[1:-1], tan[1:-1])
+        inner = np.where((areas > 0)[:, None], cents, pts[1:-1])
+        new = np.vstack([cur[:1], inner, cur[-1:]])
+        cur = np.asarray(smooth_polyline(new * 1e-3, sigma_mm * 1e-3, n) * 1e3)
+    return cur
+
+
+def area_function_of_mask(tract: np.ndarray, affine: np.ndarray, line: np.ndarray, n_stations: int = N_STATIONS,
+                          fraction: np.ndarray | None = None, grow_mm: float = 0.0,
+                          reach: np.ndarray | None = None) -> tuple[FloatArray, FloatArray]:
+    """Stations (n,) mm (arc length from the glottis end, the end planes :data:`END_INSET_MM` inside the
+    line's ends) and areas (n,) mm^2 of the air ``tract`` (I, J, K) bool on ``affine`` cut by ``n_stations``
+    planes normal to ``line`` (k, 3) mm (:func:`plane_sections`, each plane's own slab of the tract). With
+    ``fraction`` (I, J, K) float 0..1 the areas sum it over the component of ``reach`` holding each section
+    or, without ``reach``, over the section grown by ``grow_mm``."""
+    stations, pts, tan = section_planes(line, n_stations)
+    if fraction is not None and reach is None and grow_mm > 0:
+        reach = ndi.binary_dilation(tract, iterations=max(int(round(grow_mm / abs(affine[0, 0]))), 1))
+    areas, _ = plane_sections(tract, affine, line, stations, pts, tan, fraction=fraction, reach=reach)
     return stations, areas
 
 
-def air_fraction(volume: Volume, mask: np.ndarray, tissue_mm: float = TISSUE_MM, smooth_mm: float = 2.0) -> FloatArray:
-    """(I, J, K) float 0..1: the air fraction of every voxel, 1 - I / I_tissue, with I_tissue the
-    intensity of the nearest voxel at least ``tissue_mm`` from the air ``mask`` (pure tissue, beyond the
-    partial volume of the thick slices), smoothed (Gaussian, ``smooth_mm``)."""
+def partial_volume_reach(mask: np.ndarray, affine: np.ndarray, reach_mm: np.ndarray) -> np.ndarray:
+    """(I, J, K) bool: the voxels of the grid ``affine`` within the ellipsoid of semi-axes ``reach_mm``
+    (3,) mm (along the world axes) of some voxel of ``mask`` (I, J, K) bool: the air grown by the reach of
+    the image's blur."""
+    spacing = np.linalg.norm(affine[:3, :3], axis=0)
+    scaled = spacing / np.maximum(np.abs(np.asarray(reach_mm, dtype=float)), 1e-9)
+    return np.asarray(ndi.distance_transform_edt(~mask, sampling=scaled) <= 1.0)
+
+
+def air_fraction(volume: Volume, mask: np.ndarray, tissue_mm: float | np.ndarray = TISSUE_MM, smooth_mm: float = 2.0,
+                 clip_low: float = 0.0) -> FloatArray:
+    """(I, J, K) float: the air fraction of every voxel, 1 - I / I_tissue, clipped to [``clip_low``, 1],
+    with I_tissue the intensity of the nearest pure-tissue voxel, smoothed (Gaussian, ``smooth_mm``). Pure
+    tissue is beyond the partial volume of the air ``mask``: farther than ``tissue_mm`` from it, a distance
+    (mm) or (3,) ellipsoid semi-axes (mm, world axes) for an anisotropic blur (thick slices)."""
     spacing = np.linalg.norm(volume.affine[:3, :3], axis=0)
-    dist, idx = ndi.distance_transform_edt(~mask, sampling=spacing, return_indices=True)
     data = np.asarray(volume.data, dtype=np.float32)
-    far = dist >= tissue_mm
+    support = np.broadcast_to(np.asarray(tissue_mm, dtype=float), (3,))
+    far = ~partial_volume_reach(mask, volume.affine, support)
     # nearest pure-tissue voxel of every voxel
-    _, near = ndi.distance_transform_edt(~far, return_indices=True)
+    _, near = ndi.distance_transform_edt(~far, sampling=spacing, return_indices=True)
     ref = data[near[0], near[1], near[2]]
     ref = ndi.gaussian_filter(ref, smooth_mm / spacing)
     with np.errstate(divide="ignore", invalid="ignore"):
         frac = np.where(ref > 0, 1.0 - data / ref, 0.0)
-    return np.asarray(np.clip(frac, 0.0, 1.0), dtype=np.float32)
+    return np.asarray(np.clip(frac, clip_low, 1.0), dtype=np.float32)
 
 
 def frame_airway(volume: Volume, threshold: float, *, n_stations: int = N_STATIONS,
-                 partial_volume: bool = False) -> FrameAirway:
+                 partial_volume: bool = False, voxel_mm: np.ndarray | None = None, refine: bool = True
+                 ) -> FrameAirway:
     """The airway of one volume (intensities, air darker than ``threshold``; see the module docstring).
-    ``partial_volume``: the areas sum the air fraction (:func:`air_fraction`) over each section grown by
-    :data:`GROW_MM` rather than the tract mask."""
+
+    The centre line is the geodesic path smoothed and then moved to the sections' centroids of all the
+    air connected to the ends (:func:`refine_centre_line`, unless ``refine`` is False). Without
+    ``partial_volume`` the areas are the sections of that air (a label map: exact air, no blur). With it
+    (an image) they sum the air fraction (:func:`air_fraction`) over each section of the tract between the
+    ends (:func:`workbench.imaging.airway.segment_tract`: the threshold's leaks into dark tissue beside
+    the air end there as side branches) grown by the blur's reach, :data:`PV_REACH` voxel sizes
+    ``voxel_mm`` (3,) mm of the acquired image along the world axes (:func:`partial_volume_reach`;
+    without ``voxel_mm``, :data:`GROW_MM` and :data:`TISSUE_MM`)."""
     from workbench.acoustics.area import from_samples
     from workbench.acoustics.chain import lossy_resonances
     from workbench.imaging.airway import segment_tract
@@ -211,10 +340,20 @@ def frame_airway(volume: Volume, threshold: float, *, n_stations: int = N_STATIO
     glottis, lips = _ends(volume, mask)
     seg = segment_tract(volume, lips, glottis, threshold=threshold)
     tract = np.asarray(seg.label.data) > 0
+    air = np.asarray(seg.air)
     line = centre_line(seg.path)
-    frac = air_fraction(volume, mask) if partial_volume else None
-    stations, areas = area_function_of_mask(tract, volume.affine, line, n_stations, frac,
-                                            GROW_MM if partial_volume else 0.0)
+    if refine:
+        line = refine_centre_line(air, volume.affine, line)
+    if not partial_volume:
+        stations, areas = area_function_of_mask(air, volume.affine, line, n_stations)
+    elif voxel_mm is not None:
+        support = PV_REACH * np.asarray(voxel_mm, dtype=float)
+        reach = partial_volume_reach(tract, volume.affine, support)
+        frac = air_fraction(volume, tract, support)
+        stations, areas = area_function_of_mask(tract, volume.affine, line, n_stations, frac, reach=reach)
+    else:
+        frac = air_fraction(volume, mask)
+        stations, areas = area_function_of_mask(tract, volume.affine, line, n_stations, frac, GROW_MM)
     af = from_samples(stations * 1e-3, np.maximum(areas, 1.0) * 1e-6)
     formants = np.asarray(lossy_resonances(af, 3), dtype=float)
     vox = float(abs(np.linalg.det(volume.affine[:3, :3])))
@@ -243,9 +382,11 @@ def image_airway(stack: Volume, grid_affine: np.ndarray, grid_shape: tuple[int, 
 
     thr = THRESHOLD_FRACTION * air_threshold(stack) if threshold is None else float(threshold)
     air = air_mask(stack, 0.5 * air_threshold(stack))
-    aff, shape = sub_grid(stack.voxel_to_world(np.argwhere(air).astype(float)), grid_affine, grid_shape, CROP_MM)
+    voxel = np.abs(stack.affine[:3, :3]).sum(axis=1)
+    margin = CROP_MM + PV_REACH * float(voxel.max())
+    aff, shape = sub_grid(stack.voxel_to_world(np.argwhere(air).astype(float)), grid_affine, grid_shape, margin)
     vol = resample_to(stack, aff, shape)
-    out = frame_airway(vol, thr, partial_volume=True)
+    out = frame_airway(vol, thr, partial_volume=True, voxel_mm=voxel)
     return _on_grid(out, aff, grid_affine, grid_shape)
 
 
