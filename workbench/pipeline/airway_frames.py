@@ -6,16 +6,20 @@ the truth by the same measure:
 * **image**: the frame's cine stack (sagittal, 1.875 mm in-plane, 6 mm slices) resampled trilinearly onto
   the cine's fine isotropic grid, thresholded at :data:`THRESHOLD_FRACTION` of the level half-way between
   air and soft tissue (:func:`workbench.imaging.airway.air_threshold`); its section areas sum the air
-  fraction of the voxels (:func:`air_fraction`, against the nearest pure tissue), so that the thick
-  slices' partial volume is counted rather than cut at a threshold;
-* **truth**: the frame's truth label map (label 5, air) on that grid.
+  fraction of the voxels (:func:`air_fraction`, against the nearest pure tissue) over the section grown by
+  the blur's reach (:data:`PV_REACH` voxel sizes of the stack along each axis,
+  :func:`partial_volume_reach`), so that the thick slices' partial volume is counted rather than cut at a
+  threshold;
+* **truth**: the frame's truth label map (label 5, air) on that grid; its areas are the label's air.
 
 For each: air voxels (:func:`air_mask`), the geodesic path from the lowest air voxel (the glottis end;
 the grid cuts the pharynx there) to the most anterior one (the lips) through the air
 (:func:`workbench.imaging.airway.segment_tract`, which also keeps the tract between them), the path
-smoothed (Gaussian over arc length) into the centre line, then ``n_stations`` planes normal to it: the
-area of each is the air of the tract sampled on the plane (0.5 mm grid, trilinear, the part connected to
-the centre line only), glottis first (:func:`area_function_of_mask`). The formants F1-F3 of each frame
+smoothed (Gaussian over arc length) and moved to the centroids of the air's sections normal to it
+(:func:`refine_centre_line`) into the centre line, then ``n_stations`` planes normal to it
+(:func:`section_planes`): the area of each is the air sampled on the plane (0.5 mm grid, trilinear, the
+part connected to the centre line within the plane's own slab of the tract only, :func:`plane_sections`),
+glottis first (:func:`area_function_of_mask`). The formants F1-F3 of each frame
 are the lossy chain-matrix transfer function's peaks of its area function
 (:func:`workbench.acoustics.chain.lossy_resonances`). The audio is the time-domain synthesis
 (:func:`workbench.acoustics.timedomain.simulate`, two-mass glottis) of the area functions over time,
