@@ -31,6 +31,7 @@ import numpy as np
 
 from workbench.benchdata import add_artisynth_argument, artisynth_dir, figures_dir
 from workbench.fem.actuators import BlemkerFibre
+from workbench.fem.linear import cholesky_backend
 from workbench.fem.materials import MooneyRivlin
 from workbench.fem.mesh import Mesh
 from workbench.fem.model import FEModel
@@ -211,7 +212,7 @@ class _Breakdown:
         ("workbench.fem.model", "FEModel", "evaluate", "rest of the force model (reduction, muscles, bodies)"),
         ("workbench.fem.solvers", None, "_step_matrix", "step matrix"),
         ("workbench.fem.solvers", None, "_constraint_rows", "joint rows"),
-        ("workbench.fem.solvers", None, "factorize", "factorisation (cholespy, else SuperLU)"),
+        ("workbench.fem.solvers", None, "factorize", "factorisation (sparse Cholesky, else SuperLU)"),
         ("workbench.fem.solvers", None, "solve_constrained", "solves (CG on the kept factors, joints)"),
         ("workbench.fem.model", "FEModel", "velocity_forces", "state update and inversion check"),
         ("workbench.fem.model", "FEModel", "displaced", "state update and inversion check"),
@@ -389,7 +390,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"wrote {path}")
         return 0
     results: dict[str, object] = {"command": "workbench bench fem " + " ".join(list(argv or [])),
-                                  "cpu_count": os.cpu_count()}
+                                  "cpu_count": os.cpu_count(), "cholesky": cholesky_backend()}
     static, dynamics = args.only in ("all", "static"), args.only in ("all", "dynamics")
     geometry = tongue_geometry(args.artisynth)
     if geometry is None:
@@ -397,6 +398,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if static and geometry is not None:
         results["artisynth_static"] = _artisynth_static(geometry, args.repeats)
     mesh, fixed, what = tongue_mesh(geometry)
+    print(f"sparse Cholesky: {cholesky_backend()}")
     print(f"mesh: {what}: {mesh.n_nodes} nodes, {mesh.n_elements} hex, {len(fixed)} fixed nodes, "
           f"{3 * (mesh.n_nodes - len(fixed))} free dofs")
     warm = build(mesh, fixed)

@@ -48,7 +48,8 @@ Model building (:mod:`workbench.fem.model`)
         ``model.displaced(state, du, h=1, set_velocity=False)``; ``model.reduced_velocity(state)``.
 
 Solvers (:mod:`workbench.fem.solvers`); failures raise ``ConvergenceError`` and leave the state unchanged.
-Linear systems are solved by sparse Cholesky (``cholespy``, or SuperLU for a matrix that is not positive definite); one factorisation
+Linear systems are solved by sparse Cholesky (CHOLMOD: supernodal through ``cvxopt`` when installed, else
+simplicial through ``cholespy``; SuperLU for a matrix that is not positive definite); one factorisation
 is reused over steps / Newton iterations through preconditioned CG (``model.linear_solver(purpose)``,
 :class:`workbench.fem.linear.ReusedFactorization`), and refreshed when CG needs more than 8 iterations.
     ``static_solve(model, activations=None, load_steps=1, tol=1e-8, max_iter=60) -> StaticResult``

@@ -1,20 +1,31 @@
 """Sparse direct solves that reuse one factorisation over many similar matrices.
 
 ``ReusedFactorization.solver(A)`` returns a function solving ``A x = b``. It factorises A (sparse
-Cholesky through ``cholespy`` when A is positive definite, else SuperLU); for later
+Cholesky when A is positive definite, else SuperLU); for later
 matrices of the same pattern (the next time step, the next Newton iteration) it runs conjugate
 gradients preconditioned by the stored factors, which converge in a few iterations while the matrix
 changes slowly, and refactorises when they do not (so every solve meets the tolerance).
+
+The sparse Cholesky factorisation is CHOLMOD's supernodal one through ``cvxopt`` when that package is
+installed (GPL, imported on use; ``pip install cvxopt``), else CHOLMOD's simplicial one bundled with
+``cholespy``. On the 2493-dof step matrix of the ArtiSynth tongue the supernodal numeric factorisation
+takes about 9 ms of CPU against about 52 ms for cholespy's (whose BLAS-free row-by-row factorisation
+is most of its time); its symbolic analysis (fill-reducing ordering, supernodes) is done once per
+sparsity pattern and kept. ``CHOLESKY_BACKEND`` (or ``$WORKBENCH_CHOLESKY``) chooses: "auto",
+"cvxopt" or "cholespy".
 """
 
 from __future__ import annotations
 
 import contextlib
 import ctypes
+import glob
 import logging
 import os
 import sys
+import weakref
 from collections.abc import Callable, Iterator
+from types import ModuleType
 
 import numpy as np
 import scipy.sparse as sp
@@ -25,6 +36,122 @@ from workbench.errors import ConvergenceError
 
 log = logging.getLogger(__name__)
 
+#: "auto" (supernodal CHOLMOD through cvxopt when installed, else cholespy), "cvxopt" or "cholespy"
+CHOLESKY_BACKEND = os.environ.get("WORKBENCH_CHOLESKY", "auto")
+#: BLAS threads of cvxopt's bundled OpenBLAS (the supernodal factorisation's dense kernels): one, as the
+#: element kernel, on the shared 2-core machine (two threads took 1.5x the wall time under load)
+CHOLMOD_BLAS_THREADS = 1
+
+_CVXOPT: list[ModuleType | None] = []
+
+
+def _cvxopt() -> ModuleType | None:
+    """``cvxopt`` with its BLAS threads set (None when it is not installed or not chosen)."""
+    if CHOLESKY_BACKEND == "cholespy":
+        return None
+    if not _CVXOPT:
+        try:
+            import cvxopt
+            import cvxopt.cholmod  # noqa: F401
+        except ImportError:
+            if CHOLESKY_BACKEND == "cvxopt":
+                raise
+            _CVXOPT.append(None)
+        else:
+            libs = glob.glob(os.path.join(os.path.dirname(cvxopt.__file__), os.pardir, "cvxopt.libs",
+                                          "libopenblas*.so*"))
+            for path in libs:  # pragma: no branch - one library in the wheel
+                with contextlib.suppress(OSError, AttributeError):
+                    ctypes.CDLL(path).openblas_set_num_threads(int(CHOLMOD_BLAS_THREADS))
+            _CVXOPT.append(cvxopt)
+    return _CVXOPT[0]
+
+
+def cholesky_backend() -> str:
+    """The sparse Cholesky factorisation in use: "CHOLMOD supernodal (cvxopt)" or "CHOLMOD simplicial (cholespy)"."""
+    return "CHOLMOD supernodal (cvxopt)" if _cvxopt() is not None else "CHOLMOD simplicial (cholespy)"
+
+
+class _Pattern:
+    """A symmetric sparsity pattern (n, n) as cvxopt's CHOLMOD takes it: the lower triangle in
+    compressed columns (``C``), the positions ``take`` of its entries in the CSR data of a matrix of
+    the pattern, and kept symbolic factorisations (ordering and supernodes) free for a numeric one."""
+
+    def __init__(self, A: sp.csr_matrix, cvxopt: ModuleType) -> None:
+        n = A.shape[0]
+        self.indptr, self.indices = A.indptr, A.indices
+        rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(A.indptr))
+        cols = A.indices.astype(np.int64)
+        sel = np.flatnonzero(cols <= rows)
+        order = np.lexsort((rows[sel], cols[sel]))  # column-major, as cvxopt stores the entries
+        self.take = sel[order]
+        self.C = cvxopt.spmatrix(cvxopt.matrix(np.ascontiguousarray(A.data[self.take], dtype=np.float64)),
+                                 cvxopt.matrix(rows[self.take]), cvxopt.matrix(cols[self.take]), (n, n))
+        if len(self.C.V) != len(self.take):
+            raise ValueError("repeated entries in the pattern")
+        self.free: list[object] = []
+
+    def same(self, A: sp.csr_matrix) -> bool:
+        if A.indptr is self.indptr and A.indices is self.indices:
+            return True
+        return bool(np.array_equal(A.indptr, self.indptr) and np.array_equal(A.indices, self.indices))
+
+    def release(self, F: object) -> None:
+        if len(self.free) < 4:
+            self.free.append(F)
+
+
+_PATTERNS: list[_Pattern] = []
+
+
+def _pattern(A: sp.csr_matrix, cvxopt: ModuleType) -> _Pattern:
+    for p in _PATTERNS:
+        if p.C.size[0] == A.shape[0] and len(p.indices) == len(A.indices) and p.same(A):
+            return p
+    p = _Pattern(A, cvxopt)
+    _PATTERNS.insert(0, p)
+    del _PATTERNS[8:]
+    return p
+
+
+class _SupernodalCholesky:
+    """``b -> x`` with ``A x = b`` (b (n,) or (n, k)) by a supernodal CHOLMOD factorisation of A."""
+
+    cholesky = True
+
+    def __init__(self, F: object, pattern: _Pattern, cvxopt: ModuleType) -> None:
+        self._F = F
+        self._cvxopt = cvxopt
+        weakref.finalize(self, pattern.release, F)  # its symbolic part serves the next factorisation
+
+    def __call__(self, b: np.ndarray) -> np.ndarray:
+        b = np.asarray(b, dtype=np.float64)
+        if b.size == 0:
+            return np.zeros_like(b)
+        B = self._cvxopt.matrix(b)
+        self._cvxopt.cholmod.solve(self._F, B)
+        return np.array(B).reshape(b.shape)
+
+
+def _supernodal(A: sp.spmatrix, cvxopt: ModuleType) -> _SupernodalCholesky | None:
+    """Supernodal Cholesky of the symmetric A (its lower triangle), or None when A is not positive definite."""
+    A = sp.csr_matrix(A)
+    if not A.has_sorted_indices:
+        A = A.sorted_indices()
+    pat = _pattern(A, cvxopt)
+    cholmod = cvxopt.cholmod
+    pat.C.V = cvxopt.matrix(np.ascontiguousarray(A.data[pat.take], dtype=np.float64))
+    saved = dict(cholmod.options)
+    cholmod.options["supernodal"] = 2
+    try:
+        F = pat.free.pop() if pat.free else cholmod.symbolic(pat.C)
+        cholmod.numeric(pat.C, F)
+    except ArithmeticError:  # not positive definite (the factor is dropped)
+        return None
+    finally:
+        cholmod.options.clear()
+        cholmod.options.update(saved)
+    return _SupernodalCholesky(F, pat, cvxopt)
 
 
 def _flush_c_stdio() -> None:
@@ -63,8 +190,15 @@ def factorize(A: sp.spmatrix, cholesky: bool = True) -> Callable[[np.ndarray], n
     positive definite makes the Cholesky attempt fail (logged at debug level; CHOLMOD's own message is
     kept off the standard output) and LU is used.
     """
-    A = sp.csc_matrix(A)
     n = A.shape[0]
+    cvx = _cvxopt() if cholesky else None
+    if cvx is not None and n:
+        ch = _supernodal(A, cvx)
+        if ch is not None:
+            return ch
+        log.debug("Cholesky factorisation failed (matrix not positive definite); using LU")
+        cholesky = False
+    A = sp.csc_matrix(A)
     if cholesky:
         try:
             def solve_ch(b: np.ndarray) -> np.ndarray:
