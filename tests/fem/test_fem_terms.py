@@ -241,3 +241,48 @@ def test_evaluate_is_the_sum_of_the_terms(psd: bool) -> None:
     assert (ev.K_psd is not None) == psd
     g, _ = differences(model, s, DEFAULT_TERMS)
     assert close(-model.evaluate(s, ctl(model), False).force, g)
+
+
+def test_axial_muscles_between_bodies_at_once_as_one_by_one() -> None:
+    """Peck muscles between body points and fixed points are evaluated all at once: the energy, forces
+    and stiffness of the loop over the muscles (to round-off), and the forces the finite differences of
+    the energy."""
+    import workbench.fem.terms as terms
+
+    model = two_hexes()
+    model.add_rigid_body(RigidBody("b", 0.05, box_inertia(0.05, 0.03), np.array([0.1, 0.0, 0.0])))
+    model.add_rigid_body(RigidBody("c", 0.04, box_inertia(0.04, 0.02), np.array([0.0, 0.1, 0.02])))
+    model.add_rigid_body(RigidBody("fixed", 0.04, box_inertia(0.04, 0.02), np.array([0.0, -0.1, 0.0]),
+                                   dynamic=False))
+    model.add_axial_muscle("A", BodyPoint("b", (0.01, 0.005, 0.0)), BodyPoint("c", (0.0, -0.01, 0.003)),
+                           PeckLaw(5.0, 0.12, 0.2, 0.2))
+    model.add_axial_muscle("S", FixedPoint((0.05, 0.05, 0.1)), BodyPoint("c", (0.002, 0.0, 0.004)),
+                           PeckLaw(3.0, 0.06, 0.1, 0.1, 0.05))
+    model.add_axial_muscle("P", BodyPoint("fixed", (0.0, 0.01, 0.0)), BodyPoint("b", (0.0, 0.0, 0.01)),
+                           PeckLaw(2.0, 0.15, 0.3))
+    model.add_axial_muscle("Q", BodyPoint("b", (0.0, 0.01, 0.0)), BodyPoint("b", (0.01, 0.0, -0.01)),
+                           PeckLaw(2.0, 0.01, 0.03))
+    s = perturbed(model, 8, rot=0.2)
+    act = {"A": 0.5, "S": 0.3, "P": 0.8, "Q": 0.2}
+    assert terms._axial_plan(model) is not None
+    ev = model.evaluate(s, act, True, terms=[AxialMuscles()])
+    saved = terms._axial_plan
+    terms._axial_plan = lambda model: None  # type: ignore[assignment]
+    try:
+        ref = model.evaluate(s, act, True, terms=[AxialMuscles()])
+    finally:
+        terms._axial_plan = saved
+    assert ev.K is not None and ref.K is not None
+    np.testing.assert_allclose(ev.energy, ref.energy, rtol=1e-13)
+    np.testing.assert_allclose(ev.force, ref.force, rtol=1e-12, atol=1e-13 * np.abs(ref.force).max())
+    np.testing.assert_allclose(ev.K.toarray(), ref.K.toarray(), rtol=1e-12, atol=1e-13 * np.abs(ref.K).max())
+    h = steps(model)
+    g = np.zeros(model.ndof)
+    for i in model.layout()[1][:2].tolist():
+        for j in range(i, i + 6):
+            d = np.zeros(model.ndof)
+            d[j] = h[j]
+            ep = model.evaluate(model.displaced(s, d), act, False, terms=[AxialMuscles()]).energy
+            em = model.evaluate(model.displaced(s, -d), act, False, terms=[AxialMuscles()]).energy
+            g[j] = (ep - em) / (2 * h[j])
+    assert np.abs(g).max() > 0 and close(-ev.force, g)

@@ -119,22 +119,31 @@ class PeckLaw:
 
     def force(self, length: np.ndarray, activation: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Tension F (N), dF/dl (N/m) and the potential (J, up to a constant) at lengths (p,)."""
-        length = np.asarray(length, dtype=np.float64)
-        tau, lo, lm = self.tendon_ratio, self.lopt, self.lmax
-        span = lo * (1.0 - tau)
-        lt = (length - lo * tau) / span
-        on = (lt > 0.5) & (lt < 1.5)
-        fa = np.where(on, 0.5 * (1.0 + np.cos(2 * np.pi * lt)), 0.0)
-        dfa = np.where(on, -np.pi * np.sin(2 * np.pi * lt) / span, 0.0)
-        ltc = np.clip(lt, 0.5, 1.5)
-        Fa = span * 0.5 * ((ltc - 0.5) + np.sin(2 * np.pi * ltc) / (2 * np.pi))
-        fp = np.clip((length - lo) / (lm - lo), 0.0, 1.0)
-        dfp = np.where((length > lo) & (length < lm), 1.0 / (lm - lo), 0.0)
-        lc = np.clip(length, lo, lm)
-        Fp = (lc - lo) ** 2 / (2 * (lm - lo)) + np.maximum(length - lm, 0.0)
-        pf = self.passive_fraction
-        fm = self.max_force
-        return fm * (activation * fa + pf * fp), fm * (activation * dfa + pf * dfp), fm * (activation * Fa + pf * Fp)
+        return peck_force(length, activation, self.max_force, self.lopt, self.lmax, self.tendon_ratio,
+                          self.passive_fraction)
+
+
+def peck_force(length: np.ndarray, activation: np.ndarray, max_force: np.ndarray | float, lopt: np.ndarray | float,
+               lmax: np.ndarray | float, tendon_ratio: np.ndarray | float, passive_fraction: np.ndarray | float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:meth:`PeckLaw.force` with the law's parameters as arrays broadcast against the lengths (p,) m
+    (several muscles at once): tension (N), its derivative in the length (N/m), potential (J)."""
+    length = np.asarray(length, dtype=np.float64)
+    tau, lo, lm = tendon_ratio, lopt, lmax
+    span = lo * (1.0 - tau)
+    lt = (length - lo * tau) / span
+    on = (lt > 0.5) & (lt < 1.5)
+    fa = np.where(on, 0.5 * (1.0 + np.cos(2 * np.pi * lt)), 0.0)
+    dfa = np.where(on, -np.pi * np.sin(2 * np.pi * lt) / span, 0.0)
+    ltc = np.clip(lt, 0.5, 1.5)
+    Fa = span * 0.5 * ((ltc - 0.5) + np.sin(2 * np.pi * ltc) / (2 * np.pi))
+    fp = np.clip((length - lo) / (lm - lo), 0.0, 1.0)
+    dfp = np.where((length > lo) & (length < lm), 1.0 / (lm - lo), 0.0)
+    lc = np.clip(length, lo, lm)
+    Fp = (lc - lo) ** 2 / (2 * (lm - lo)) + np.maximum(length - lm, 0.0)
+    pf = passive_fraction
+    fm = max_force
+    return fm * (activation * fa + pf * fp), fm * (activation * dfa + pf * dfp), fm * (activation * Fa + pf * Fp)
 
 
 @dataclass(frozen=True)

@@ -368,7 +368,18 @@ class FEModel:
         return {k: min(max(v, 0.0), 1.0) for k, v in out.items()}
 
     def element_activation(self, act: Mapping[str, float]) -> np.ndarray:
-        """Summed activation per element (clipped to 1) over stiffening bundles and fibre muscles."""
+        """Summed activation per element (clipped to 1) over stiffening bundles and fibre muscles (E,);
+        the last one is kept for the same activations of the same actuators (a step's iterations)."""
+        key = (tuple((b.name, id(b.elements), b.stiffening, act.get(b.name, 0.0)) for b in self.bundles.values()),
+               tuple((f.name, id(f.elements), act.get(f.name, 0.0)) for f in self.fibre_muscles.values()))
+        cache = getattr(self, "_activation_cache", None)
+        if cache is not None and cache[0] == key:
+            return cache[1].copy()
+        a = self._element_activation(act)
+        self._activation_cache = (key, a.copy())
+        return a
+
+    def _element_activation(self, act: Mapping[str, float]) -> np.ndarray:
         a = np.zeros(self.mesh.n_elements)
         for b in self.bundles.values():
             if b.stiffening:
@@ -397,30 +408,63 @@ class FEModel:
     def ndof(self) -> int:
         return self.layout()[2]
 
+    def _map_structure(self) -> tuple:
+        """Kept per dof layout: (attached nodes on dynamic bodies (k,), their bodies (k,), the CSR index
+        arrays of the attachment map, those of P and where P's attached entries are in its data)."""
+        cache = getattr(self, "_map_cache", None)
+        if cache is not None and cache[0] is self._layout_cache:
+            return cache[1]
+        fd, offs, ndof = self.layout()
+        nd = 3 * self.n_nodes
+        att = np.flatnonzero(self._attached >= 0)
+        bi = self._attached[att]
+        keep = offs[bi] >= 0 if len(att) else np.zeros(0, bool)
+        att, bi = att[keep], bi[keep]
+        o = offs[bi]
+        # the attachment map: rows 3 a + i of an attached node a, columns o .. o + 5 of its body, in order
+        a_rows = np.zeros(nd, np.int64)
+        a_rows[(3 * att[:, None] + np.arange(3)).ravel()] = 6
+        a_indptr = np.concatenate([[0], np.cumsum(a_rows)]).astype(np.int32)
+        a_indices = np.repeat(o[:, None, None] + np.arange(6)[None, None, :], 3, axis=1).ravel().astype(np.int32)
+        # P = S + A: one entry (its reduced column) in a free dof's row, six in an attached node's row
+        p_rows = a_rows.copy()
+        p_rows[fd] = 1
+        p_indptr = np.concatenate([[0], np.cumsum(p_rows)]).astype(np.int32)
+        p_indices = np.zeros(int(p_indptr[-1]), np.int32)
+        p_indices[p_indptr[fd]] = np.arange(len(fd))
+        in_att = np.repeat(a_rows > 0, p_rows)
+        p_indices[in_att] = a_indices
+        struct = (att, bi, a_indptr, a_indices, p_indptr, p_indices, np.flatnonzero(in_att), p_indptr[fd])
+        self._map_cache = (self._layout_cache, struct)
+        return struct
+
     def velocity_map(self, state: State) -> sp.csr_matrix:
         """P (3n, ndof): node velocities = P u."""
         fd, offs, ndof = self.layout()
-        S = sp.csr_matrix((np.ones(len(fd)), (fd, np.arange(len(fd)))), shape=(3 * self.n_nodes, ndof))
-        A = self.attachment_map(state)
-        return S if A is None else (S + A).tocsr()
+        att, bi, _, _, p_indptr, p_indices, p_att, p_free = self._map_structure()
+        data = np.zeros(len(p_indices))
+        data[p_free] = 1.0
+        if len(att):
+            data[p_att] = self._attachment_blocks(state, att, bi).ravel()
+        P = sp.csr_matrix((data, p_indices.copy(), p_indptr.copy()), shape=(3 * self.n_nodes, ndof))
+        if len(att):
+            P.eliminate_zeros()  # the zero diagonal of [d]x (and any zero offset), as a sparse sum drops it
+        return P
+
+    @staticmethod
+    def _attachment_blocks(state: State, att: np.ndarray, bi: np.ndarray) -> np.ndarray:
+        """(k, 3, 6) rows of P of the attached nodes att (k,) on bodies bi (k,): [I, -[d]x], d = x - p."""
+        d = state.x[att] - state.body_p[bi]
+        return np.concatenate([np.broadcast_to(np.eye(3), (len(att), 3, 3)), -skew(d)], axis=2)
 
     def attachment_map(self, state: State) -> sp.csr_matrix | None:
         """The rows of P for nodes attached to moving bodies (3n, ndof), or None if there are none."""
         fd, offs, ndof = self.layout()
-        att = np.flatnonzero(self._attached >= 0)
+        att, bi, a_indptr, a_indices = self._map_structure()[:4]
         if not len(att):
             return None
-        bi = self._attached[att]
-        o = offs[bi]
-        keep = o >= 0
-        if not keep.any():
-            return None
-        att, bi, o = att[keep], bi[keep], o[keep]
-        d = state.x[att] - state.body_p[bi]
-        blk = np.concatenate([np.broadcast_to(np.eye(3), (len(att), 3, 3)), -skew(d)], axis=2)  # (k, 3, 6)
-        r = 3 * att[:, None, None] + np.arange(3)[None, :, None] + np.zeros((1, 1, 6), np.int64)
-        c = o[:, None, None] + np.arange(6)[None, None, :] + np.zeros((1, 3, 1), np.int64)
-        return sp.csr_matrix((blk.ravel(), (r.ravel(), c.ravel())), shape=(3 * self.n_nodes, ndof))
+        return sp.csr_matrix((self._attachment_blocks(state, att, bi).ravel(), a_indices, a_indptr),
+                             shape=(3 * self.n_nodes, ndof))
 
     def reduced_velocity(self, state: State) -> np.ndarray:
         fd, offs, ndof = self.layout()
@@ -492,6 +536,28 @@ class FEModel:
                 J += w * P[3 * n:3 * n + 3].toarray()
             return J
         raise InputError(f"unknown point type {type(p).__name__}", "point")
+
+    def point_jacobian_columns(self, p: Point, state: State, P: sp.csr_matrix | None = None
+                               ) -> tuple[np.ndarray, np.ndarray]:
+        """The columns of :meth:`point_jacobian` that may be non-zero: (columns (k,) sorted, J (3, k)).
+
+        A body point's are its body's six dofs (none for a fixed body or a fixed point); a node or a
+        marker's those where the full Jacobian is non-zero."""
+        if isinstance(p, FixedPoint):
+            return np.zeros(0, np.int64), np.zeros((3, 0))
+        if isinstance(p, BodyPoint):
+            bi = self.body_index(p.body)
+            o = int(self.layout()[1][bi])
+            if o < 0:
+                return np.zeros(0, np.int64), np.zeros((3, 0))
+            J = np.zeros((3, 6))
+            d = state.body_R[bi] @ np.asarray(p.local)
+            J[:, :3] = np.eye(3)
+            J[:, 3:] = -skew(d)
+            return np.arange(o, o + 6), J
+        J = self.point_jacobian(p, state, P)
+        cols = np.flatnonzero(np.abs(J).sum(axis=0))
+        return cols, J[:, cols]
 
     def marker_positions(self, state: State | None = None) -> np.ndarray:
         s = self.state if state is None else state

@@ -47,16 +47,20 @@ def _constraint_rows(model: FEModel, state: State) -> tuple[np.ndarray, np.ndarr
 
 def solve_constrained(solve: Callable[[np.ndarray], np.ndarray], rhs: np.ndarray,
                       rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
-                      max_iter: int = 25) -> tuple[np.ndarray, np.ndarray]:
+                      max_iter: int = 25, columns: dict[int, np.ndarray] | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
     """Solves ``A u = rhs + G^T lam`` with ``G u = b`` (bilateral) or ``G u >= b, lam >= 0`` (unilateral).
 
-    rows = (G (c, ndof), b (c,), unilateral (c,) bool). Returns (u, lam (c,)).
+    rows = (G (c, ndof), b (c,), unilateral (c,) bool). Returns (u, lam (c,)). ``columns``: the columns
+    ``A^-1 G^T`` (row index -> (ndof,)) solved so far, kept by a caller that solves again with the same
+    ``solve`` and G (filled in here as rows become active).
     """
     u0 = solve(rhs)
     if rows is None:
         return u0, np.zeros(0)
     G, b, uni = rows
-    ycols: dict[int, np.ndarray] = {}  # A^-1 G^T columns, solved only for rows that become active
+    # A^-1 G^T columns, solved only for rows that become active
+    ycols: dict[int, np.ndarray] = {} if columns is None else columns
 
     def Y(ia: np.ndarray) -> np.ndarray:
         missing = [int(i) for i in ia if int(i) not in ycols]
@@ -672,6 +676,7 @@ def implicit_step(model: FEModel, h: float = 0.01, activations: Mapping[str, flo
     dF: list[np.ndarray] = []  # Anderson history: differences of the corrections and of the images
     dG: list[np.ndarray] = []
     last: tuple[np.ndarray, np.ndarray] | None = None
+    columns: dict[int, np.ndarray] = {}
     for _ in range(max_iter):
         if refresh:  # the step matrix at the current iterate
             A = _step_matrix(model, ev, M, Dv, h)
@@ -681,8 +686,10 @@ def implicit_step(model: FEModel, h: float = 0.01, activations: Mapping[str, flo
             dF.clear()
             dG.clear()
             last = None
+            columns.clear()
         assert lagged is not None
-        g, _ = solve_constrained(lagged.solve, lagged.A @ u - R, rows)  # the chord image of u
+        # the chord image of u (the joints' columns A^-1 G^T kept while A is)
+        g, _ = solve_constrained(lagged.solve, lagged.A @ u - R, rows, columns=columns)
         f = g - u
         change = h * float(np.abs(f).max()) if len(u) else 0.0
         stats.iterations += 1

@@ -300,6 +300,9 @@ class AxialMuscles:
         if not model.axial_muscles:
             return out
         out.force = np.zeros(ctx.ndof)
+        plan = _axial_plan(model)
+        if plan is not None:
+            return _axial_vectorised(ctx, plan, out)
         for am in model.axial_muscles.values():
             a = ctx.activations[am.name]
             xa, xb = model.point_position(am.origin, state), model.point_position(am.insertion, state)
@@ -308,13 +311,110 @@ class AxialMuscles:
             u = d / ln
             t, dt, pe = am.law.force(np.array([ln]), np.array([a]))
             out.energy += float(pe[0])
-            Jd = model.point_jacobian(am.insertion, state, ctx.P) - model.point_jacobian(am.origin, state, ctx.P)
-            out.force -= float(t[0]) * (u @ Jd)
+            # J(insertion) - J(origin) on the columns where either may be non-zero
+            ci, Ji = model.point_jacobian_columns(am.insertion, state, ctx.P)
+            co, Jo = model.point_jacobian_columns(am.origin, state, ctx.P)
+            cols = np.union1d(ci, co)
+            Jd = np.zeros((3, len(cols)))
+            Jd[:, np.searchsorted(cols, ci)] += Ji
+            Jd[:, np.searchsorted(cols, co)] -= Jo
+            out.force[cols] -= float(t[0]) * (u @ Jd)
             if ctx.need_tangent:
                 k = float(dt[0]) * np.outer(u, u) + float(t[0]) / ln * (np.eye(3) - np.outer(u, u))
                 nz = np.flatnonzero(np.abs(Jd).sum(axis=0))
-                out.blocks.add(nz, Jd[:, nz].T @ k @ Jd[:, nz])
+                out.blocks.add(cols[nz], Jd[:, nz].T @ k @ Jd[:, nz])
         return out
+
+
+@dataclass
+class _AxialPlan:
+    """The axial muscles as arrays (m muscles), when all are Peck muscles between body or fixed points:
+    per end (0 origin, 1 insertion) the body index (-1 for a fixed point), its dof offset (-1: not
+    dynamic), the local (body) or world (fixed) position (m, 3); the laws' parameters (m,)."""
+
+    key: tuple
+    names: list[str]
+    body: np.ndarray  #: (2, m)
+    offset: np.ndarray  #: (2, m)
+    local: np.ndarray  #: (2, m, 3)
+    law: tuple[np.ndarray, ...]  #: max_force, lopt, lmax, tendon_ratio, passive_fraction
+
+
+def _axial_plan(model: FEModel) -> _AxialPlan | None:
+    """The kept :class:`_AxialPlan` of the model's axial muscles (None: some are of another kind)."""
+    from workbench.fem.points import BodyPoint, FixedPoint
+
+    muscles = list(model.axial_muscles.values())
+    key = (model.layout(), tuple(id(m) for m in muscles), tuple(id(m.law) for m in muscles),
+           tuple(id(m.origin) for m in muscles), tuple(id(m.insertion) for m in muscles))
+    plan = getattr(model, "_axial_plan_cache", None)
+    if plan is not None and plan.key[0] is key[0] and plan.key[1:] == key[1:]:
+        return plan
+    ok = all(isinstance(m.law, PeckLaw) and m.law.damping == 0.0 and isinstance(m.origin, BodyPoint | FixedPoint)
+             and isinstance(m.insertion, BodyPoint | FixedPoint) for m in muscles)
+    if not ok:
+        return None
+    offs = model.layout()[1]
+    body = np.full((2, len(muscles)), -1)
+    local = np.zeros((2, len(muscles), 3))
+    for j, m in enumerate(muscles):
+        for e, p in enumerate((m.origin, m.insertion)):
+            if isinstance(p, BodyPoint):
+                body[e, j] = model.body_index(p.body)
+                local[e, j] = p.local
+            else:
+                local[e, j] = p.position
+    offset = np.where(body >= 0, offs[np.maximum(body, 0)] if len(offs) else -1, -1)
+    law = tuple(np.array([getattr(m.law, a) for m in muscles], dtype=np.float64)
+                for a in ("max_force", "lopt", "lmax", "tendon_ratio", "passive_fraction"))
+    plan = _AxialPlan(key, [m.name for m in muscles], body, offset, local, law)
+    model._axial_plan_cache = plan  # type: ignore[attr-defined]
+    return plan
+
+
+def _axial_vectorised(ctx: TermContext, plan: _AxialPlan, out: TermEvaluation) -> TermEvaluation:
+    """:class:`AxialMuscles` for all muscles at once (the same formulas, summed in another order)."""
+    from workbench.fem.actuators import peck_force
+    from workbench.fem.rigid import skew
+
+    state = ctx.state
+    m = len(plan.names)
+    pos = np.empty((2, m, 3))
+    J = np.zeros((2, m, 3, 6))
+    for e in range(2):
+        bi = plan.body[e]
+        onb = bi >= 0
+        pos[e] = plan.local[e]
+        if onb.any():
+            d = np.einsum("kij,kj->ki", state.body_R[bi[onb]], plan.local[e, onb])
+            pos[e, onb] = state.body_p[bi[onb]] + d
+            Je = np.zeros((int(onb.sum()), 3, 6))
+            Je[:, :, :3] = np.eye(3)
+            Je[:, :, 3:] = -skew(d)
+            J[e, onb] = Je
+    dvec = pos[1] - pos[0]
+    ln = np.linalg.norm(dvec, axis=1)
+    u = dvec / ln[:, None]
+    a = np.array([ctx.activations[n] for n in plan.names], dtype=np.float64)
+    t, dt, pe = peck_force(ln, a, *plan.law)
+    for v in pe:
+        out.energy += float(v)
+    # J(insertion) - J(origin) on the columns [insertion body's 6 dofs, origin body's 6 dofs] (m, 3, 12)
+    Jd = np.concatenate([J[1], -J[0]], axis=2)
+    cols = np.concatenate([plan.offset[1][:, None] + np.arange(6), plan.offset[0][:, None] + np.arange(6)], axis=1)
+    live = np.concatenate([np.repeat(plan.offset[1][:, None] >= 0, 6, axis=1),
+                           np.repeat(plan.offset[0][:, None] >= 0, 6, axis=1)], axis=1)
+    g = -t[:, None] * np.einsum("mi,mic->mc", u, Jd)
+    out.force += np.bincount(cols[live], g[live], minlength=ctx.ndof)
+    if ctx.need_tangent:
+        uu = np.einsum("mi,mj->mij", u, u)
+        k = dt[:, None, None] * uu + (t / ln)[:, None, None] * (np.eye(3) - uu)
+        blk = np.einsum("mia,mij,mjb->mab", Jd, k, Jd)  # (m, 12, 12)
+        pair = live[:, :, None] & live[:, None, :]
+        out.blocks.rows.append(np.broadcast_to(cols[:, :, None], blk.shape)[pair])
+        out.blocks.cols.append(np.broadcast_to(cols[:, None, :], blk.shape)[pair])
+        out.blocks.vals.append(blk[pair])
+    return out
 
 
 #: the terms of every FE model, in the order ``FEModel.evaluate`` sums them (Attachments after the terms
