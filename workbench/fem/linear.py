@@ -72,6 +72,13 @@ def cholesky_backend() -> str:
     return "CHOLMOD supernodal (cvxopt)" if _cvxopt() is not None else "CHOLMOD simplicial (cholespy)"
 
 
+def factorisation_cost() -> float:
+    """What a sparse Cholesky factorisation costs in CG iterations on its factors (one back-substitution
+    and one sparse product each), as measured on the 2493-dof tongue step matrix: about 100 with
+    cholespy (52 ms against 0.5 ms), about 25 with the supernodal factorisation (11-13 ms)."""
+    return 25.0 if _cvxopt() is not None else 100.0
+
+
 class _Pattern:
     """A symmetric sparsity pattern (n, n) as cvxopt's CHOLMOD takes it: the lower triangle in
     compressed columns (``C``), the positions ``take`` of its entries in the CSR data of a matrix of

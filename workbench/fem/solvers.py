@@ -23,7 +23,7 @@ import scipy.sparse as sp
 
 from workbench.errors import ConvergenceError, InputError
 from workbench.fem.assembly import InvertedElementError
-from workbench.fem.linear import factor_pcg, factorize
+from workbench.fem.linear import factor_pcg, factorisation_cost, factorize
 from workbench.fem.model import FEModel, ForceEvaluation, State
 
 log = logging.getLogger(__name__)
@@ -102,17 +102,19 @@ class StaleFactorSolver:
     of the last one cost more than the mean per matrix since the factorisation, the factorisation
     included (the refresh that minimises the mean cost while the solves grow dearer as the matrices
     drift). Costs are counted, not timed, so the same run makes the same choices on any machine: one
-    back-substituted column is 1, a factorisation ``factor_cost`` (a factorisation of the 2500-dof tongue
-    costs about a hundred back-substitutions),
+    back-substituted column (with its CG iteration's sparse product) is 1, a factorisation ``factor_cost``
+    (default :func:`~workbench.fem.linear.factorisation_cost`: on the 2500-dof tongue a factorisation
+    costs about a hundred CG iterations with cholespy's simplicial CHOLMOD, about 25 with the
+    supernodal one),
     or when a solve needed more than ``refactor_after`` iterations; at once (then solving directly) when
     CG meets non-positive curvature or does not converge in ``max_iter`` iterations; and while the kept
     factors are LU ones (back to Cholesky as soon as A is positive definite again).
     """
 
     def __init__(self, rtol: float = 1e-10, max_iter: int = 40, refactor_after: int = 25,
-                 factor_cost: float = 100.0) -> None:
+                 factor_cost: float | None = None) -> None:
         self.rtol = rtol
-        self.factor_cost = factor_cost
+        self.factor_cost = factorisation_cost() if factor_cost is None else float(factor_cost)
         self.max_iter = max_iter
         self.refactor_after = refactor_after
         self.factorizations = 0
