@@ -723,8 +723,14 @@ class FEModel:
         assert Pa is not None
         KA = (Kfull @ Pa).tocsr()  # (3n, ndof), non-zero only in body columns
         S = sp.csr_matrix((np.ones(len(fd)), (np.arange(len(fd)), fd)), shape=(ndof, 3 * self.n_nodes))
-        C = S @ KA
-        return (base + C + C.T + Pa.T @ KA).tocsr()
+        C = (S @ KA).tocsr()
+        C.sort_indices()  # sorted terms keep the sum's indices sorted (the sums after it take the quick path)
+        corner = (Pa.T @ KA).tocsr()
+        corner.sort_indices()
+        # the blocks are disjoint (free-free, free-body, body-free, body-body): one sum of the large one
+        out = (base + (C + C.T.tocsr() + corner)).tocsr()
+        out.sort_indices()
+        return out
 
     def _gather_free(self, Kfull: sp.csr_matrix) -> sp.csr_matrix:
         fd, offs, ndof = self.layout()
