@@ -62,3 +62,20 @@ def test_material_plugins() -> None:
     assert nh.c10 == pytest.approx(1000.0) and nh.c20 == 0.0
     with pytest.raises(ValueError):
         registry().get("material_models", "mooney_rivlin").create(bulk="cubic")
+
+
+def test_compiled_inversion_check_against_the_deformation_gradients() -> None:
+    """``inverted_elements`` marks the elements whose det F (from ``Assembler.deformation_gradients``)
+    is non-positive at a quadrature point."""
+    from workbench.fem import FEModel, structured_hex_mesh
+    from workbench.fem.kernels import inverted_elements
+    from workbench.fem.materials import det3
+
+    model = FEModel(structured_hex_mesh((0.03, 0.02, 0.02), (3, 2, 2)), MooneyRivlin(c10=1000.0))
+    rng = np.random.default_rng(3)
+    x = model.mesh.nodes + rng.normal(0.0, 0.004, model.mesh.nodes.shape)  # some elements fold over
+    b = model.assembler.blocks[0]
+    ref = (det3(model.assembler.deformation_gradients(b, x)) <= 0).any(axis=1)
+    out = np.zeros(len(b.conn), bool)
+    assert inverted_elements(np.ascontiguousarray(x), b.conn, b.G, out) == int(ref.sum())
+    assert 0 < ref.sum() < len(ref) and np.array_equal(out, ref)

@@ -345,6 +345,36 @@ def _element_range(e_start: int, e_stop: int, x: np.ndarray, conn: np.ndarray, G
 
 
 @njit(cache=True)
+def inverted_elements(x: np.ndarray, conn: np.ndarray, G: np.ndarray, out: np.ndarray) -> int:
+    """Marks in out (m,) bool the elements with a non-positive det F at a quadrature point, F = x_e^T G
+    (x (n, 3) node positions, conn (m, k), G (m, q, k, 3) reference gradients); returns how many."""
+    m, q, k = G.shape[0], G.shape[1], G.shape[2]
+    F = np.empty((3, 3))
+    xe = np.empty((k, 3))
+    count = 0
+    for e in range(m):
+        out[e] = False
+        for a in range(k):
+            for i in range(3):
+                xe[a, i] = x[conn[e, a], i]
+        for qq in range(q):
+            for i in range(3):
+                for j in range(3):
+                    F[i, j] = 0.0
+            for a in range(k):
+                for i in range(3):
+                    for j in range(3):
+                        F[i, j] += xe[a, i] * G[e, qq, a, j]
+            d = (F[0, 0] * (F[1, 1] * F[2, 2] - F[1, 2] * F[2, 1]) - F[0, 1] * (F[1, 0] * F[2, 2] - F[1, 2] * F[2, 0])
+                 + F[0, 2] * (F[1, 0] * F[2, 1] - F[1, 1] * F[2, 0]))
+            if not d > 0.0:
+                out[e] = True
+        if out[e]:
+            count += 1
+    return count
+
+
+@njit(cache=True)
 def _nearly_psd(A: np.ndarray, work: np.ndarray) -> bool:
     """True when the symmetric A (n, n) has no eigenvalue below -1e-9 max|diag A|: a Cholesky
     factorisation of A + 1e-9 max|diag A| I (in ``work``) succeeds."""

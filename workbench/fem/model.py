@@ -20,7 +20,7 @@ from workbench.fem.actuators import BlemkerFibre, ConstantForce, LinearSpring, P
 from workbench.fem.assembly import Assembler, Evaluation, FibreSet, InvertedElementError
 from workbench.fem.elements import CENTRES, QUADRATURE, inside_natural, shape_functions
 from workbench.fem.linear import ReusedFactorization
-from workbench.fem.materials import MooneyRivlin, det3
+from workbench.fem.materials import MooneyRivlin
 from workbench.fem.mesh import CELL_TYPES, Mesh
 from workbench.fem.points import BodyPoint, FixedPoint, Marker, NodePoint, Point
 from workbench.fem.rigid import RigidBody, rotation, skew
@@ -791,11 +791,14 @@ class FEModel:
         return f, Dv
 
     def check_inversion(self, state: State) -> None:
-        """Raises InvertedElementError if any element has a non-positive Jacobian at ``state``."""
+        """Raises InvertedElementError if any element has a non-positive Jacobian at ``state`` (compiled
+        check of det F at the quadrature points, :func:`workbench.fem.kernels.inverted_elements`)."""
+        from workbench.fem.kernels import inverted_elements
+
+        x = np.ascontiguousarray(state.x, dtype=np.float64)
         for b in self.assembler.blocks:
-            F = self.assembler.deformation_gradients(b, state.x)
-            bad = (det3(F) <= 0).any(axis=1)
-            if bad.any():
+            bad = np.zeros(len(b.conn), bool)
+            if inverted_elements(x, b.conn, b.G, bad):
                 raise InvertedElementError(b.elements[bad])
 
 
