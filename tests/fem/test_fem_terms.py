@@ -286,3 +286,17 @@ def test_axial_muscles_between_bodies_at_once_as_one_by_one() -> None:
             em = model.evaluate(model.displaced(s, -d), act, False, terms=[AxialMuscles()]).energy
             g[j] = (ep - em) / (2 * h[j])
     assert np.abs(g).max() > 0 and close(-ev.force, g)
+
+
+def test_reduced_mass_of_attached_nodes_against_the_sparse_product() -> None:
+    """The FE nodes' reduced mass summed per body equals ``P^T M P`` by sparse products (pattern and
+    values to round-off), and its translation block is the attached nodes' total mass."""
+    model = hanging_block()
+    s = perturbed(model, 9, rot=0.3)
+    P = model.velocity_map(s)
+    fast, ref = model._fe_mass(P, False, s), model._fe_mass(P, False)
+    assert np.array_equal(fast.indptr, ref.indptr) and np.array_equal(fast.indices, ref.indices)
+    np.testing.assert_allclose(fast.data, ref.data, rtol=1e-13, atol=1e-16)
+    o = model.layout()[1][0]
+    np.testing.assert_allclose(fast.toarray()[o:o + 3, o:o + 3],
+                               model.node_mass[model._attached == 0].sum() * np.eye(3), rtol=1e-13)

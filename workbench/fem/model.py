@@ -700,17 +700,43 @@ class FEModel:
         moving = np.flatnonzero(self._attached >= 0)
         return not (len(moving) and (offs[self._attached[moving]] >= 0).any())
 
-    def _fe_mass(self, P: sp.csr_matrix, simple: bool) -> sp.csr_matrix:
+    def _fe_mass(self, P: sp.csr_matrix, simple: bool, state: State | None = None) -> sp.csr_matrix:
+        """The reduced lumped mass of the FE nodes ``P^T M P`` (ndof, ndof): the free dofs' masses on the
+        diagonal and, for nodes attached to dynamic bodies, ``sum_k m_k B_k^T B_k`` in their body's
+        6 x 6 block (B_k = [I, -[d_k]x] the node's rows of P at ``state``; without a state, by sparse
+        products with P). Exact zeros are not stored, as in the sparse product."""
         fd, offs, ndof = self.layout()
+        cache = getattr(self, "_mass_cache", None)
+        if cache is None or cache[0] is not self._layout_cache:
+            d = np.zeros(ndof)
+            d[:len(fd)] = np.repeat(self.node_mass, 3)[fd]
+            cache = (self._layout_cache, sp.diags(d).tocsr())
+            self._mass_cache = cache
         if simple:
-            cache = getattr(self, "_mass_cache", None)
-            if cache is None or cache[0] is not self._layout_cache:
-                d = np.zeros(ndof)
-                d[:len(fd)] = np.repeat(self.node_mass, 3)[fd]
-                cache = (self._layout_cache, sp.diags(d).tocsr())
-                self._mass_cache = cache
             return cache[1]
-        return (P.T @ sp.diags(np.repeat(self.node_mass, 3)) @ P).tocsr()
+        if state is None:
+            return (P.T @ sp.diags(np.repeat(self.node_mass, 3)) @ P).tocsr()
+        att, bi = self._map_structure()[:2]
+        blk = self._attachment_blocks(state, att, bi)  # (k, 3, 6)
+        W = np.einsum("k,kia,kib->kab", self.node_mass[att], blk, blk)
+        nfe = len(fd)
+        data = [cache[1].diagonal()[:nfe]]
+        indices = [np.arange(nfe)]
+        counts = np.zeros(ndof, np.int64)
+        counts[:nfe] = 1
+        for b in np.unique(bi):
+            o = int(offs[b])
+            data.append(W[bi == b].sum(axis=0).ravel())
+            indices.append(np.tile(np.arange(o, o + 6), 6))
+            counts[o:o + 6] = 6
+        # rows in order: the free dofs, then the bodies by offset
+        order = np.argsort([int(offs[b]) for b in np.unique(bi)], kind="stable")
+        data = data[:1] + [data[1 + i] for i in order]
+        indices = indices[:1] + [indices[1 + i] for i in order]
+        indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        M = sp.csr_matrix((np.concatenate(data), np.concatenate(indices).astype(np.int32), indptr), shape=(ndof, ndof))
+        M.eliminate_zeros()
+        return M
 
     def _reduce(self, Kfull: sp.csr_matrix, state: State) -> sp.csr_matrix:
         """P^T K P: a precomputed gather of the CSR data for the free dofs, plus, for nodes attached to

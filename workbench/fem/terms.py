@@ -163,7 +163,7 @@ class Continuum:
             if ev.stiffness_psd is not None:
                 Kpsd = model._reduce(ev.stiffness_psd, ctx.state)
         return TermEvaluation(ev.energy, ev.gradient, stiffness=K, stiffness_psd=Kpsd,
-                              mass=model._fe_mass(ctx.P, ctx.simple), elastic=ev)
+                              mass=model._fe_mass(ctx.P, ctx.simple, ctx.state), elastic=ev)
 
 
 class NodalLoads:
