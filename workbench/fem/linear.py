@@ -200,9 +200,9 @@ def factorize(A: sp.spmatrix, cholesky: bool = True) -> Callable[[np.ndarray], n
     n = A.shape[0]
     cvx = _cvxopt() if cholesky else None
     if cvx is not None and n:
-        ch = _supernodal(A, cvx)
-        if ch is not None:
-            return ch
+        supernodal = _supernodal(A, cvx)
+        if supernodal is not None:
+            return supernodal
         log.debug("Cholesky factorisation failed (matrix not positive definite); using LU")
         cholesky = False
     A = sp.csc_matrix(A)

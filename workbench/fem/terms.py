@@ -362,7 +362,7 @@ def _axial_plan(model: FEModel) -> _AxialPlan | None:
             if isinstance(p, BodyPoint):
                 body[e, j] = model.body_index(p.body)
                 local[e, j] = p.local
-            else:
+            elif isinstance(p, FixedPoint):
                 local[e, j] = p.position
     offset = np.where(body >= 0, offs[np.maximum(body, 0)] if len(offs) else -1, -1)
     law = tuple(np.array([getattr(m.law, a) for m in muscles], dtype=np.float64)
@@ -405,6 +405,7 @@ def _axial_vectorised(ctx: TermContext, plan: _AxialPlan, out: TermEvaluation) -
     live = np.concatenate([np.repeat(plan.offset[1][:, None] >= 0, 6, axis=1),
                            np.repeat(plan.offset[0][:, None] >= 0, 6, axis=1)], axis=1)
     g = -t[:, None] * np.einsum("mi,mic->mc", u, Jd)
+    assert out.force is not None
     out.force += np.bincount(cols[live], g[live], minlength=ctx.ndof)
     if ctx.need_tangent:
         uu = np.einsum("mi,mj->mij", u, u)
