@@ -23,7 +23,7 @@ import scipy.sparse as sp
 
 from workbench.errors import ConvergenceError, InputError
 from workbench.fem.assembly import InvertedElementError
-from workbench.fem.linear import factor_pcg, factorize
+from workbench.fem.linear import factor_pcg, factorisation_cost, factorize
 from workbench.fem.model import FEModel, ForceEvaluation, State
 
 log = logging.getLogger(__name__)
@@ -47,16 +47,20 @@ def _constraint_rows(model: FEModel, state: State) -> tuple[np.ndarray, np.ndarr
 
 def solve_constrained(solve: Callable[[np.ndarray], np.ndarray], rhs: np.ndarray,
                       rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
-                      max_iter: int = 25) -> tuple[np.ndarray, np.ndarray]:
+                      max_iter: int = 25, columns: dict[int, np.ndarray] | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
     """Solves ``A u = rhs + G^T lam`` with ``G u = b`` (bilateral) or ``G u >= b, lam >= 0`` (unilateral).
 
-    rows = (G (c, ndof), b (c,), unilateral (c,) bool). Returns (u, lam (c,)).
+    rows = (G (c, ndof), b (c,), unilateral (c,) bool). Returns (u, lam (c,)). ``columns``: the columns
+    ``A^-1 G^T`` (row index -> (ndof,)) solved so far, kept by a caller that solves again with the same
+    ``solve`` and G (filled in here as rows become active).
     """
     u0 = solve(rhs)
     if rows is None:
         return u0, np.zeros(0)
     G, b, uni = rows
-    ycols: dict[int, np.ndarray] = {}  # A^-1 G^T columns, solved only for rows that become active
+    # A^-1 G^T columns, solved only for rows that become active
+    ycols: dict[int, np.ndarray] = {} if columns is None else columns
 
     def Y(ia: np.ndarray) -> np.ndarray:
         missing = [int(i) for i in ia if int(i) not in ycols]
@@ -98,17 +102,19 @@ class StaleFactorSolver:
     of the last one cost more than the mean per matrix since the factorisation, the factorisation
     included (the refresh that minimises the mean cost while the solves grow dearer as the matrices
     drift). Costs are counted, not timed, so the same run makes the same choices on any machine: one
-    back-substituted column is 1, a factorisation ``factor_cost`` (a factorisation of the 2500-dof tongue
-    costs about a hundred back-substitutions),
+    back-substituted column (with its CG iteration's sparse product) is 1, a factorisation ``factor_cost``
+    (default :func:`~workbench.fem.linear.factorisation_cost`: on the 2500-dof tongue a factorisation
+    costs about a hundred CG iterations with cholespy's simplicial CHOLMOD, about 25 with the
+    supernodal one),
     or when a solve needed more than ``refactor_after`` iterations; at once (then solving directly) when
     CG meets non-positive curvature or does not converge in ``max_iter`` iterations; and while the kept
     factors are LU ones (back to Cholesky as soon as A is positive definite again).
     """
 
     def __init__(self, rtol: float = 1e-10, max_iter: int = 40, refactor_after: int = 25,
-                 factor_cost: float = 100.0) -> None:
+                 factor_cost: float | None = None) -> None:
         self.rtol = rtol
-        self.factor_cost = factor_cost
+        self.factor_cost = factorisation_cost() if factor_cost is None else float(factor_cost)
         self.max_iter = max_iter
         self.refactor_after = refactor_after
         self.factorizations = 0
@@ -672,6 +678,7 @@ def implicit_step(model: FEModel, h: float = 0.01, activations: Mapping[str, flo
     dF: list[np.ndarray] = []  # Anderson history: differences of the corrections and of the images
     dG: list[np.ndarray] = []
     last: tuple[np.ndarray, np.ndarray] | None = None
+    columns: dict[int, np.ndarray] = {}
     for _ in range(max_iter):
         if refresh:  # the step matrix at the current iterate
             A = _step_matrix(model, ev, M, Dv, h)
@@ -681,8 +688,10 @@ def implicit_step(model: FEModel, h: float = 0.01, activations: Mapping[str, flo
             dF.clear()
             dG.clear()
             last = None
+            columns.clear()
         assert lagged is not None
-        g, _ = solve_constrained(lagged.solve, lagged.A @ u - R, rows)  # the chord image of u
+        # the chord image of u (the joints' columns A^-1 G^T kept while A is)
+        g, _ = solve_constrained(lagged.solve, lagged.A @ u - R, rows, columns=columns)
         f = g - u
         change = h * float(np.abs(f).max()) if len(u) else 0.0
         stats.iterations += 1
