@@ -7,10 +7,12 @@ what changed. These tests tap the server's outgoing messages (:class:`workbench.
 from __future__ import annotations
 
 import dataclasses
+import threading
 
 import numpy as np
 import pytest
 from app_helpers import make_app
+from app_helpers import wait as _wait
 
 from workbench.app.panes import PANES_2D
 from workbench.app.wsprobe import MessageTap
@@ -57,22 +59,34 @@ def test_the_same_surface_again_sends_nothing(app):
     assert tap.scene() == []
 
 
-def test_a_gesture_preview_sends_its_mark_and_surface_but_no_slice_image(app):
+def test_a_gesture_preview_sends_its_mark_alone_then_the_surface_but_no_slice_image(app):
+    """The gesture's mark is sent at once and alone (the browser draws it in its next frame); the surface
+    (the engine's, or a provisional one while the engine is busy) follows after the hold; no slice image."""
     app.set_tool("Boundary point")
     c = app.panes.cursor
     v = app.state.frame.vertices
     # a boundary click near the surface on the axial slice through the cursor
     near = v[int(np.argmin(np.abs(v[:, 2] - c[2])))]
-    with MessageTap(app.server) as tap:
-        ev = app.click_at("axial", np.array([near[0] + 1.0, near[1], c[2]]))
-        assert ev.error is None, ev.error
-        assert ev.shown is not None
-        preview = tap.scene()
-    assert ev.future is not None
+    release = threading.Event()
+    busy = app.state.call(lambda m: release.wait(10.0))  # the engine is in the middle of something
+    try:
+        with MessageTap(app.server) as tap:
+            ev = app.click_at("axial", np.array([near[0] + 1.0, near[1], c[2]]))
+            assert ev.error is None, ev.error
+            assert ev.shown is not None
+            preview = tap.scene()
+            # the provisional surface follows while the engine is still busy
+            assert _wait(lambda: MESH in tap.names())
+            assert ev.future is not None and not ev.future.done()
+            later = tap.scene()[len(preview):]
+    finally:
+        release.set()
+    busy.result(10.0)
     ev.future.result(10.0)
     names = {m.name for m in preview}
-    assert MESH in names and any(n.startswith("/board/axial/marks") for n in names)
-    assert not [m for m in preview if m.type == "ImageMessage" or "_data" in m.props]
+    assert names and all(n.startswith("/board/axial/marks") for n in names), names
+    assert MESH in {m.name for m in later}
+    assert not [m for m in tap.scene() if m.type == "ImageMessage" or "_data" in m.props]
 
 
 def test_a_further_mark_of_a_kind_sends_its_points_and_never_new_colours(app):

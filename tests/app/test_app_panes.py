@@ -388,8 +388,9 @@ def test_provisional_vertices_move_the_nearest_vertex_onto_the_click_and_fall_of
 
 
 def test_a_gesture_is_drawn_before_the_engine_takes_it(app):
-    """The engine's loop thread is held busy: the click's mark and the provisional contour are on the pane
-    at once all the same, and the engine's own surface replaces the preview when the command has run."""
+    """The engine's loop thread is held busy: the click's mark is on the pane at once all the same, the
+    provisional contour follows (after the hold that lets the browser draw the mark first) while the engine
+    is still busy, and the engine's own surface replaces the preview when the command has run."""
     import threading
 
     vol = app.state.target
@@ -406,7 +407,9 @@ def test_a_gesture_is_drawn_before_the_engine_takes_it(app):
         drawn = app.panes.geometry.scene_to_board(shown[SPRING_COLOR])
         assert np.allclose(drawn[-1], app.panes.geometry.world_to_pane("axial", p), atol=1e-3)
         # the provisional surface: its nearest vertex is on the click, so the contour changed near it
-        assert not np.array_equal(app.panes.contour("axial"), contour_before)
+        assert _wait(lambda: not np.array_equal(app.panes.contour("axial"), contour_before))
+        assert not ev.future.done()
+        assert SPRING_COLOR in app.panes.marks_drawn("axial")  # drawn with the provisional surface too
     finally:
         release.set()
     busy.result(10.0)

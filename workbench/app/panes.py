@@ -622,6 +622,12 @@ class BoardPanes:
             return {}
         return {c: np.asarray(h.points, dtype=np.float64) for c, h in node.marks.items() if h.visible}
 
+    def preview_mark(self, mark: Mark) -> None:
+        """Draw a gesture's mark at once beside the kept ones (only the marks' point clouds change); the
+        next :meth:`update_marks` replaces it."""
+        with self.server.atomic():
+            self.update_marks([*self._marks, mark], keep=False)
+
     def preview(self, mark: Mark, vertices: np.ndarray | None = None) -> None:
         """Draw a gesture at once, before the engine has it: its mark beside the kept ones and, if given,
         provisional vertex positions (n, 3) mm of the surface (its contours and the 3D mesh); the next

@@ -6,9 +6,13 @@ inside (``add_side``). With the *Cursor* tool a click or a drag moves the linked
 template*, a click sets the drag spring (``set_drag``, initialisation mode only).
 
 Each gesture is drawn the moment it arrives, before the engine's loop thread has taken it (that thread may
-be in the middle of an iteration): its mark, and a provisional local change of the surface
-(:func:`provisional_vertices`) in the contours and the 3D pane. The engine's own surface replaces the
-preview with the first frame computed after the gesture's command (see ``WorkbenchApp._push_mesh``).
+be in the middle of an iteration): first its mark alone, sent at once (a few hundred bytes the browser
+draws in its next frame); then, :data:`SURFACE_DEFER_S` later, the surface: the engine's own if its
+command has run by then, else a provisional local change of the surface (:func:`provisional_vertices`)
+in the contours and the 3D pane, which the engine's surface replaces with the first frame computed after
+the gesture's command (see ``WorkbenchApp._push_mesh``). Holding the surface back that long lets the
+browser draw the mark before it handles the heavier contours and mesh, and the engine's surface, when it
+is quick, is sent alone instead of after a provisional one.
 """
 
 from __future__ import annotations
@@ -36,6 +40,10 @@ log = logging.getLogger(__name__)
 PREVIEW_RADIUS_MM = 10.0
 #: while a previewed gesture waits for the engine, older frames are not drawn over it, for at most (s)
 PREVIEW_HOLD_S = 1.0
+#: after a gesture's mark was sent, no surface (provisional or the engine's) is sent for this long (s): the
+#: browser draws the mark first (with software WebGL a frame takes 20-80 ms, and the frame the click itself
+#: started is still being drawn when the mark arrives)
+SURFACE_DEFER_S = 0.08
 #: colour of each gesture's mark
 KIND_COLOR = {"point": SPRING_COLOR, "drag": DRAG_COLOR, "template": DRAG_COLOR, "outside": OUTSIDE_COLOR,
               "inside": INSIDE_COLOR}
@@ -106,11 +114,16 @@ class GestureInput:
     # --- preview -----------------------------------------------------------------------------------
     def _preview(self, ev: ClickEvent, mark_at: np.ndarray, anchor: np.ndarray | None = None,
                  shift: np.ndarray | None = None) -> None:
-        """Draw the gesture now: its mark at ``mark_at`` and, with ``anchor`` and ``shift``, the provisional
-        surface (:func:`provisional_vertices`)."""
+        """Draw the gesture now: its mark at ``mark_at``, sent alone at once; and, with ``anchor`` and
+        ``shift``, the provisional surface (:func:`provisional_vertices`), handed to the view's publisher,
+        which sends it :data:`SURFACE_DEFER_S` later unless the engine's surface has replaced it by then."""
         app = self.app
+        mark = (np.asarray(mark_at, dtype=np.float64), KIND_COLOR[ev.kind])
         try:
             with app.view_lock:
+                self.hold_until = time.monotonic() + PREVIEW_HOLD_S
+                app.show_mark_now(mark, hold_s=SURFACE_DEFER_S)
+                ev.shown, ev.shown_wall = time.monotonic(), time.time()
                 frame = app.shown_frame
                 moved = None
                 if anchor is not None and shift is not None and frame is not None:
@@ -118,9 +131,7 @@ class GestureInput:
                     brush = float(getattr(params, "spring_brush_mm", 0.0) or 0.0)
                     moved = provisional_vertices(frame.vertices, anchor, shift, brush if brush > 0 else
                                                  PREVIEW_RADIUS_MM)
-                self.hold_until = time.monotonic() + PREVIEW_HOLD_S
-                app.panes.preview((np.asarray(mark_at, dtype=np.float64), KIND_COLOR[ev.kind]), moved)
-            ev.shown, ev.shown_wall = time.monotonic(), time.time()
+                app.offer_preview(mark, moved)
         except Exception:  # a preview must never stop the gesture itself
             log.exception("gesture preview failed")
 

@@ -2,7 +2,9 @@
 
 The engine's loop thread must never wait for the browser. It calls :meth:`LatestPublisher.offer`,
 which only stores the item (replacing one not yet pushed) and returns. A daemon thread pushes the
-newest item at most ``max_rate_hz`` times a second.
+newest item at most ``max_rate_hz`` times a second, and not before a time set with
+:meth:`LatestPublisher.hold_until` (the view holds heavy updates back while the browser draws a cheap
+one).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ class LatestPublisher(Generic[T]):
         self.pushed = 0
         self.replaced = 0
         self._last_push = 0.0
+        self._not_before = 0.0
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
@@ -52,6 +55,13 @@ class LatestPublisher(Generic[T]):
             raise ValueError("max_rate_hz must be positive")
         with self._cond:
             self._period = 1.0 / float(hz)
+            self._cond.notify_all()
+
+    def hold_until(self, t: float) -> None:
+        """Push nothing before monotonic time ``t`` (s); offers meanwhile are kept, the newest wins and is
+        pushed at ``t``. A later call replaces an earlier one; ``t`` in the past releases the hold."""
+        with self._cond:
+            self._not_before = float(t)
             self._cond.notify_all()
 
     def offer(self, item: T) -> None:
@@ -89,9 +99,9 @@ class LatestPublisher(Generic[T]):
                     self._cond.wait()
                 if self._closed:
                     return
-                wait = self._last_push + self._period - time.monotonic()
+                wait = max(self._last_push + self._period, self._not_before) - time.monotonic()
                 if wait > 0:
-                    # Sleep out the rate limit; a newer offer during it replaces the item.
+                    # Sleep out the rate limit (or the hold); a newer offer during it replaces the item.
                     self._cond.wait(wait)
                     continue
                 item = self._item

@@ -24,6 +24,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -61,6 +62,14 @@ def engine_has(command: str) -> bool:
     from workbench.segmentation import SegmentationModel
 
     return command in SegmentationModel.COMMANDS
+
+
+@dataclass(frozen=True)
+class _Provisional:
+    """A gesture's provisional surface waiting in the publisher: its mark and the vertices (n, 3) mm."""
+
+    mark: Mark
+    vertices: FloatArray
 
 
 class WorkbenchApp:
@@ -125,7 +134,7 @@ class WorkbenchApp:
         self.shown_gestures: deque[tuple[float, tuple[int, ...]]] = deque(maxlen=10000)
 
         self._build_gui()
-        self._publisher: LatestPublisher[Frame] = LatestPublisher(
+        self._publisher: LatestPublisher[Frame | _Provisional] = LatestPublisher(
             self._push_mesh, max_rate_hz=LIVE_PUSH_HZ, name="mesh-publisher"
         )
         self._metrics_publisher: LatestPublisher[int] = LatestPublisher(
@@ -403,11 +412,14 @@ class WorkbenchApp:
         self.segment_panel.show_mode(frame.mode)
 
     def _offer(self, frame: Frame) -> None:
-        """Engine thread: hand the newest frame to the publishers (returns at once)."""
+        """Engine thread: hand the newest frame to the publishers (returns at once). While a previewed
+        gesture waits for the engine, frames computed without it are not drawn over the preview (the
+        gesture's end offers the state's frame again, :meth:`redraw_frame`)."""
         hz = SEGMENT_PUSH_HZ if self.segment_panel.segmenting else LIVE_PUSH_HZ
         if self._publisher.max_rate_hz != hz:
             self._publisher.max_rate_hz = hz
-        self._publisher.offer(frame)
+        if time.monotonic() >= self.gestures.hold_until:
+            self._publisher.offer(frame)
         self._metrics_publisher.offer(frame.iteration)
 
     def redraw_frame(self) -> None:
@@ -416,8 +428,29 @@ class WorkbenchApp:
         if f is not None:
             self._publisher.offer(f)
 
-    def _push_mesh(self, frame: Frame) -> None:
-        """Publisher thread: send vertices, contours and the marks to the browser."""
+    def show_mark_now(self, mark: Mark, hold_s: float = 0.0) -> None:
+        """Send a gesture's mark to the browser at once, alone (see :meth:`BoardPanes.preview_mark`), and
+        send no surface update for ``hold_s`` seconds after it, so that the browser draws the mark first."""
+        if hold_s > 0:
+            self._publisher.hold_until(time.monotonic() + hold_s)
+        with self.view_lock:
+            self.panes.preview_mark(mark)
+        self.server.flush()
+
+    def offer_preview(self, mark: Mark, vertices: FloatArray | None) -> None:
+        """Hand a gesture's provisional surface (n, 3) mm to the publisher: drawn with the gesture's mark
+        when the publisher's hold ends, unless the engine's frame replaced it before (None: nothing)."""
+        if vertices is not None:
+            self._publisher.offer(_Provisional(mark, np.asarray(vertices, dtype=np.float64)))
+
+    def _push_mesh(self, frame: Frame | _Provisional) -> None:
+        """Publisher thread: send vertices, contours and the marks to the browser (a frame of the
+        engine's, or a gesture's provisional surface)."""
+        if isinstance(frame, _Provisional):
+            if time.monotonic() < self.gestures.hold_until:  # the gesture still waits for the engine
+                with self.view_lock:
+                    self.panes.preview(frame.mark, frame.vertices)
+            return
         if time.monotonic() < self.gestures.hold_until:
             return  # a previewed gesture waits for the engine; redraw_frame follows
         with self.view_lock:
