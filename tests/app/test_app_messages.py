@@ -18,7 +18,7 @@ from workbench.app.panes import PANES_2D
 from workbench.app.wsprobe import MessageTap
 
 MESH = "/board/view3d/mesh"
-CONTOURS = {f"/board/{p}/contour" for p in PANES_2D}
+CONTOURS = {"/board/contours"}  # the three panes' contours, one node
 
 
 @pytest.fixture
@@ -38,11 +38,12 @@ def test_a_surface_update_sends_the_mesh_and_contours_and_no_slice_image(app):
     n = app.state.frame.vertices.shape[0]
     with MessageTap(app.server) as tap:
         app._push_mesh(_moved_frame(app, 0.3))
-    # one vertex array for the 3D pane and one contour per 2D pane: nothing else changed
+    # one vertex array for the 3D pane and one update of the panes' contours: nothing else changed
     assert tap.names() <= {MESH, *CONTOURS}, tap.messages
     assert MESH in tap.names()
     assert not tap.images()
     assert sum(m.name == MESH for m in tap.scene()) == 1
+    assert sum(m.name in CONTOURS for m in tap.scene()) <= 2  # points (and visibility)
     assert all(m.props in (("vertices",), ("points",), ("visible",)) for m in tap.scene())
     # the bytes are the vertices (float32) and the contours' points, with little overhead
     contour_bytes = sum(m.nbytes for m in tap.messages if m.name in CONTOURS)
@@ -128,6 +129,6 @@ def test_scrolling_one_pane_resends_only_that_panes_slice(app):
     # the axial image and its plane in the 3D pane change; the sagittal and coronal slices are unchanged
     # and are not sent again
     assert "/board/axial/image" in sent
-    assert not sent & {"/board/sagittal/image", "/board/coronal/image", "/board/view3d/sagittal/front",
-                        "/board/view3d/coronal/front", "/board/view3d/sagittal/back",
-                        "/board/view3d/coronal/back"}
+    assert "/board/view3d/axial/plane" in sent
+    assert not sent & {"/board/sagittal/image", "/board/coronal/image", "/board/view3d/sagittal/plane",
+                        "/board/view3d/coronal/plane"}

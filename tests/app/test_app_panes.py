@@ -128,7 +128,7 @@ def test_contours_are_the_surface_cut_by_each_slice_and_lie_on_it(app):
         _, dist, _ = trimesh.proximity.closest_point(mesh, seg.reshape(-1, 3))
         assert dist.max() < 1e-6
         # and drawn in the pane at their projections
-        drawn = g.scene_to_board(node.contour.points.astype(np.float64))
+        drawn = g.scene_to_board(app.panes.drawn_contour(pane))
         assert np.allclose(drawn, g.world_to_pane(pane, seg), atol=1e-3)
 
 

@@ -217,10 +217,12 @@ class PaneNodes:
     """
 
     image: viser.ImageHandle
-    contour: viser.LineSegmentsHandle
     view: slicing.SliceView
     shown: np.ndarray  # the displayed image (rows, cols, 3) uint8, row 0 at the bottom
     marks: dict[tuple[int, int, int], viser.PointCloudHandle] = field(default_factory=dict)
+    #: the pane's contour as drawn: (k, 2, 3) float32 scene points (the board's one contour node draws every
+    #: pane's, see :attr:`BoardPanes.contour_lines`)
+    contour: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 3), np.float32))
 
 
 @dataclass
@@ -228,7 +230,7 @@ class View3DNodes:
     """viser nodes of the 3D pane: a turned, scaled frame holding the surface and the slice planes."""
 
     frame: viser.FrameHandle
-    planes: dict[str, tuple[viser.ImageHandle, viser.ImageHandle]] = field(default_factory=dict)
+    planes: dict[str, viser.ImageHandle] = field(default_factory=dict)
     mesh: viser.MeshHandle | None = None
 
 
@@ -264,6 +266,9 @@ class BoardPanes:
         self.panes: dict[str, PaneNodes] = {}
         self.view3d: View3DNodes | None = None
         self.cursor_lines: viser.LineSegmentsHandle | None = None
+        #: one line-segments node draws the three panes' contours (one draw call and one message per
+        #: surface update, instead of one per pane)
+        self.contour_lines: viser.LineSegmentsHandle | None = None
         self.level = 0.5
         self.width = 1.0
         self.show_contours = True
@@ -309,17 +314,19 @@ class BoardPanes:
             fh.remove()
         self._fibre_nodes.clear()
         for node in self.panes.values():
-            for h in (node.image, node.contour, *node.marks.values()):
+            for h in (node.image, *node.marks.values()):
                 h.remove()
         self.panes.clear()
+        if self.contour_lines is not None:
+            self.contour_lines.remove()
+            self.contour_lines = None
         for labels in self._labels.values():
             for lab in labels:
                 lab.remove()
         self._labels.clear()
         if self.view3d is not None:
-            for a, b in self.view3d.planes.values():
-                a.remove()
-                b.remove()
+            for plane in self.view3d.planes.values():
+                plane.remove()
             if self.view3d.mesh is not None:
                 self.view3d.mesh.remove()
             self.view3d.frame.remove()
@@ -385,6 +392,7 @@ class BoardPanes:
         with self.server.atomic():
             for pane in panes:
                 self._render_pane(pane)
+            self._send_contours()
             self._render_cursor()
 
     def _rgb(self, grey: np.ndarray) -> np.ndarray:
@@ -406,9 +414,7 @@ class BoardPanes:
             image = scene.add_image(f"/board/{pane}/image", rgb, w, h, format="png", wxyz=rot, position=pos,
                                     cast_shadow=False, receive_shadow=False)
             if node is None:
-                contour = scene.add_line_segments(f"/board/{pane}/contour", np.zeros((1, 2, 3), np.float32),
-                                                  CONTOUR_COLOR, thickness=3.0, visible=False)
-                node = PaneNodes(image, contour, view, rgb)
+                node = PaneNodes(image, view, rgb)
                 self.panes[pane] = node
             else:
                 node.image = image
@@ -420,34 +426,29 @@ class BoardPanes:
         node.view = view
         node.shown = rgb
         self._render_plane3d(pane, view)
-        self._update_contour(pane)
+        self._update_contour(pane)  # sent by render() with the other panes'
         self._update_fibres(pane)
 
     def _render_plane3d(self, pane: str, view: slicing.SliceView) -> None:
-        """The slice as a plane in the 3D pane (both faces), at anatomy coordinates."""
+        """The slice as a plane in the 3D pane, at anatomy coordinates. One image node shows both faces:
+        viser draws images double-sided, and the face seen from behind shows each voxel at its own world
+        point (a copy turned to face the other way, with its columns mirrored, would cover the same points
+        with the same pixels, for twice the draw calls)."""
         assert self.view3d is not None
         rgb = self._rgb(view.image)
         plane = view.plane
         w, h = (self.view3d_scale * x for x in plane.size)
-        pair = self.view3d.planes.get(pane)
-        if pair is None or pair[0].render_width != w or pair[0].render_height != h:
-            if pair is not None:
-                pair[0].remove()
-                pair[1].remove()
-            scene = self.server.scene
-            front = scene.add_image(f"/board/view3d/{pane}/front", rgb, w, h, format="jpeg",
-                                    jpeg_quality=80, cast_shadow=False, receive_shadow=False)
-            back = scene.add_image(f"/board/view3d/{pane}/back", geo.mirror_for_back(rgb), w, h,
-                                   format="jpeg", jpeg_quality=80, cast_shadow=False, receive_shadow=False)
-            pair = (front, back)
-            self.view3d.planes[pane] = pair
+        node = self.view3d.planes.get(pane)
+        if node is None or node.render_width != w or node.render_height != h:
+            if node is not None:
+                node.remove()
+            node = self.server.scene.add_image(f"/board/view3d/{pane}/plane", rgb, w, h, format="jpeg",
+                                               jpeg_quality=80, cast_shadow=False, receive_shadow=False)
+            self.view3d.planes[pane] = node
         else:
-            pair[0].image = rgb
-            pair[1].image = geo.mirror_for_back(rgb)
-        pair[0].wxyz = geo.rotation_to_wxyz(plane.rotation())
-        pair[1].wxyz = geo.rotation_to_wxyz(plane.rotation(back=True))
-        pair[0].position = self._local3d(plane.center)
-        pair[1].position = self._local3d(plane.center)
+            node.image = rgb
+        node.wxyz = geo.rotation_to_wxyz(plane.rotation())
+        node.position = self._local3d(plane.center)
 
     def _local3d(self, points: np.ndarray) -> FloatArray:
         """Anatomy mm (..., 3) -> coordinates in the 3D pane's frame."""
@@ -487,8 +488,7 @@ class BoardPanes:
         self.view3d.mesh = self.server.scene.add_mesh_simple(
             "/board/view3d/mesh", self._local3d(self._vertices).astype(np.float32), self._faces, color=MESH_COLOR,
             opacity=self.mesh_opacity, side="double", cast_shadow=False, receive_shadow=False)
-        for pane in self.panes:
-            self._update_contour(pane)
+        self._update_contours()
 
     def update_surface(self, vertices: np.ndarray) -> bool:
         """New vertex positions (n, 3) mm of the same surface; False if the vertex count differs."""
@@ -499,8 +499,7 @@ class BoardPanes:
             return False
         self._vertices = v
         self.view3d.mesh.vertices = self._local3d(v).astype(np.float32)
-        for pane in self.panes:
-            self._update_contour(pane)
+        self._update_contours()
         return True
 
     def contour(self, pane: str) -> FloatArray:
@@ -514,24 +513,59 @@ class BoardPanes:
         return geo.plane_section(self._vertices, self._faces, node.view.plane.origin, normal)
 
     def _update_contour(self, pane: str) -> None:
+        """Cut the surface by one pane's slice and keep the drawn segments (:meth:`_send_contours` sends
+        them)."""
         node = self.panes.get(pane)
         if node is None or self.geometry is None:
             return
         seg = self.contour(pane)
         if seg.shape[0] == 0:
-            node.contour.visible = False
+            node.contour = np.zeros((0, 2, 3), np.float32)
             return
         pts = self.geometry.board_to_scene(self.geometry.world_to_pane(pane, seg), "contour")
-        node.contour.points = pts.astype(np.float32)
-        node.contour.visible = self.show_contours
+        node.contour = pts.astype(np.float32)
+
+    def _update_contours(self) -> None:
+        """Every pane's contour, sent as one update."""
+        for pane in self.panes:
+            self._update_contour(pane)
+        self._send_contours()
+
+    def _send_contours(self) -> None:
+        """Draw the panes' kept contours with the board's one contour node (made on first use)."""
+        parts = [node.contour for node in self.panes.values() if node.contour.shape[0]]
+        if not parts:
+            if self.contour_lines is not None:
+                self.contour_lines.visible = False
+            return
+        pts = np.concatenate(parts) if len(parts) > 1 else parts[0]
+        if self.contour_lines is None:
+            self.contour_lines = self.server.scene.add_line_segments(
+                "/board/contours", pts, CONTOUR_COLOR, thickness=3.0, visible=self.show_contours)
+        else:
+            self.contour_lines.points = pts
+            self.contour_lines.visible = self.show_contours
+
+    def drawn_contour(self, pane: str) -> FloatArray:
+        """(k, 2, 3) scene mm of a pane's contour as the board's contour node draws it (empty if the
+        contours are hidden or the pane has none)."""
+        node = self.panes.get(pane)
+        if node is None or self.contour_lines is None or not self.contour_lines.visible:
+            return np.zeros((0, 2, 3))
+        drawn = np.asarray(self.contour_lines.points, dtype=np.float64).reshape(-1, 2, 3)
+        start = 0
+        for name, other in self.panes.items():
+            if name == pane:
+                return drawn[start:start + other.contour.shape[0]]
+            start += other.contour.shape[0]
+        return np.zeros((0, 2, 3))
 
     def set_style(self, show_contours: bool, mesh_opacity: float) -> None:
         self.show_contours = bool(show_contours)
         self.mesh_opacity = float(mesh_opacity)
         if self.view3d is not None and self.view3d.mesh is not None:
             self.view3d.mesh.opacity = self.mesh_opacity
-        for pane in self.panes:
-            self._update_contour(pane)
+        self._update_contours()
 
     # --- fibres ------------------------------------------------------------------------------------
     def set_fibres(self, segments: np.ndarray | None, colors: np.ndarray | None = None) -> None:
