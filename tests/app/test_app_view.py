@@ -36,7 +36,9 @@ def test_undo_redo_buttons_and_remove_spring(app):
     assert _wait(lambda: len(app.state.frame.springs) == 1)
     press(app.segment_panel.redo_button)
     assert _wait(lambda: len(app.state.frame.springs) == 2)
-    # select the first spring in the list and remove it
+    # select the first spring in the list and remove it (the list follows the commands; right after a
+    # gesture, the panel's refresh waits a moment for the gesture's mark to be drawn first)
+    assert _wait(lambda: len(app.segment_panel.spring_list.options) == 2)
     first = app.segment_panel.spring_list.options[0]
     app.segment_panel.spring_list.value = first
     sid = int(first[1:].split()[0])

@@ -132,6 +132,12 @@ class WorkbenchApp:
         self.push_log: deque[tuple[float, int]] = deque(maxlen=10000)
         #: (monotonic time, gesture ids) of every push: when each gesture was first drawn by the engine.
         self.shown_gestures: deque[tuple[float, tuple[int, ...]]] = deque(maxlen=10000)
+        #: monotonic s until which the panel's refresh after a command waits (a gesture's mark is drawn
+        #: first, see :meth:`show_mark_now`), and the state events kept for then
+        self._gui_hold_until = 0.0
+        self._gui_pending: list[str] = []
+        self._gui_timer: threading.Timer | None = None
+        self._gui_lock = threading.Lock()
 
         self._build_gui()
         self._publisher: LatestPublisher[Frame | _Provisional] = LatestPublisher(
@@ -298,6 +304,8 @@ class WorkbenchApp:
 
     # --- state events ------------------------------------------------------------------------------
     def _on_event(self, kind: str) -> None:
+        if kind in ("command", "run") and self._hold_gui(kind):
+            return
         if kind == "target":
             self.show_target()
         elif kind == "model":
@@ -308,6 +316,32 @@ class WorkbenchApp:
             f = self.state.frame
             if f is not None:
                 self.segment_panel.show_mode(f.mode)
+
+    def _hold_gui(self, kind: str) -> bool:
+        """While a gesture's mark is on its way to the browser, keep a state event's panel refresh for
+        when the hold ends (the browser would otherwise handle the panel's updates before drawing the
+        mark). True if ``kind`` was kept."""
+        with self._gui_lock:
+            left = self._gui_hold_until - time.monotonic()
+            if left <= 0:
+                return False
+            if kind not in self._gui_pending:
+                self._gui_pending.append(kind)
+            if self._gui_timer is None:
+                self._gui_timer = threading.Timer(left, self._release_gui)
+                self._gui_timer.daemon = True
+                self._gui_timer.start()
+            return True
+
+    def _release_gui(self) -> None:
+        """The hold ended: run the kept state events' refreshes (each kind once, in order)."""
+        with self._gui_lock:
+            kinds, self._gui_pending, self._gui_timer = self._gui_pending, [], None
+        for kind in kinds:
+            try:
+                self._on_event(kind)
+            except Exception:
+                log.exception("panel refresh after %s failed", kind)
 
     def _refresh_status(self) -> None:
         st = self.state
@@ -430,9 +464,13 @@ class WorkbenchApp:
 
     def show_mark_now(self, mark: Mark, hold_s: float = 0.0) -> None:
         """Send a gesture's mark to the browser at once, alone (see :meth:`BoardPanes.preview_mark`), and
-        send no surface update for ``hold_s`` seconds after it, so that the browser draws the mark first."""
+        send no surface update nor the panel's refresh after the gesture's command for ``hold_s`` seconds
+        after it, so that the browser draws the mark first."""
         if hold_s > 0:
-            self._publisher.hold_until(time.monotonic() + hold_s)
+            until = time.monotonic() + hold_s
+            self._publisher.hold_until(until)
+            with self._gui_lock:
+                self._gui_hold_until = until
         with self.view_lock:
             self.panes.preview_mark(mark)
         self.server.flush()
