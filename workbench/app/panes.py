@@ -45,6 +45,11 @@ SPRING_COLOR = (60, 220, 255)
 DRAG_COLOR = (120, 255, 120)
 OUTSIDE_COLOR = (255, 80, 80)
 INSIDE_COLOR = (80, 255, 120)
+#: the gesture selected in the Segment panel's list
+SELECTED_COLOR = (255, 60, 200)
+#: every colour a mark can have: each 2D pane gets a (hidden) point cloud of each when it is made, so a
+#: gesture only ever changes the points and the visibility of clouds the browser already has
+MARK_COLORS = (SPRING_COLOR, DRAG_COLOR, OUTSIDE_COLOR, INSIDE_COLOR, SELECTED_COLOR)
 MESH_COLOR = (235, 120, 90)
 #: a point drawn on the panes: (world position (3,) mm, RGB colour)
 Mark = tuple[np.ndarray, tuple[int, int, int]]
@@ -416,6 +421,7 @@ class BoardPanes:
             if node is None:
                 node = PaneNodes(image, view, rgb)
                 self.panes[pane] = node
+                self._add_mark_clouds(pane, node)
             else:
                 node.image = image
             if self.on_image is not None:
@@ -613,6 +619,21 @@ class BoardPanes:
             node.visible = True
 
     # --- marks -------------------------------------------------------------------------------------
+    def _mark_size(self) -> float:
+        assert self.volume is not None
+        return float(1.5 * np.min(self.volume.spacing))
+
+    def _add_mark_clouds(self, pane: str, node: PaneNodes) -> None:
+        """A hidden point cloud of each colour of :data:`MARK_COLORS` in a new pane (making a scene node
+        costs the browser more than changing one: it is done once, with the pane)."""
+        assert self.geometry is not None
+        at = self.geometry.board_to_scene(self.geometry.cell_centre(pane), "marks").astype(np.float32)[None]
+        for colour in MARK_COLORS:
+            if colour not in node.marks:
+                node.marks[colour] = self.server.scene.add_point_cloud(
+                    "/board/{}/marks-{:02x}{:02x}{:02x}".format(pane, *colour), at, colour,
+                    point_size=self._mark_size(), point_shape="circle", precision="float32", visible=False)
+
     def update_marks(self, marks: list[Mark], keep: bool = True) -> None:
         """Points (world mm, colour) drawn in each 2D pane whose slice they lie on (within half a voxel).
 
@@ -622,7 +643,7 @@ class BoardPanes:
             self._marks = list(marks)
         if self.volume is None or self.geometry is None:
             return
-        size = float(1.5 * np.min(self.volume.spacing))
+        size = self._mark_size()
         for pane, node in self.panes.items():
             k = geo.AXIS_INDEX[pane]
             half = 0.5 * slicing.slider_range(self.volume, pane)[2]

@@ -39,7 +39,15 @@ from workbench.app.panels.load import LoadPanel
 from workbench.app.panels.metrics import MetricsPanel
 from workbench.app.panels.segment import SegmentPanel
 from workbench.app.panels.session import SessionPanel
-from workbench.app.panes import DRAG_COLOR, INSIDE_COLOR, OUTSIDE_COLOR, SPRING_COLOR, BoardPanes, Mark
+from workbench.app.panes import (
+    DRAG_COLOR,
+    INSIDE_COLOR,
+    OUTSIDE_COLOR,
+    SELECTED_COLOR,
+    SPRING_COLOR,
+    BoardPanes,
+    Mark,
+)
 from workbench.app.picking import ClickEvent, GestureInput
 from workbench.app.publisher import LatestPublisher
 from workbench.app.state import Frame, WorkbenchState
@@ -48,7 +56,6 @@ from workbench.types import FloatArray
 
 log = logging.getLogger(__name__)
 
-SELECTED_COLOR = (255, 60, 200)
 #: highest rate (1/s) of surface updates sent to the browser while the user works
 LIVE_PUSH_HZ = 60.0
 #: ... and while *Segment* runs its automatic stages: the progress bar says how far it is, and a browser
@@ -138,6 +145,7 @@ class WorkbenchApp:
         self._gui_pending: list[str] = []
         self._gui_timer: threading.Timer | None = None
         self._gui_lock = threading.Lock()
+        self._gui_stopped = False
 
         self._build_gui()
         self._publisher: LatestPublisher[Frame | _Provisional] = LatestPublisher(
@@ -172,6 +180,11 @@ class WorkbenchApp:
         panels = getattr(self, "panels", None)
         if panels is not None:
             panels.close()
+        with self._gui_lock:  # a panel refresh kept for after a gesture's hold is not needed any more
+            if self._gui_timer is not None:
+                self._gui_timer.cancel()
+            self._gui_timer, self._gui_pending = None, []
+            self._gui_stopped = True
         self.state.close()
         self._publisher.close()
         self._metrics_publisher.close()
@@ -322,6 +335,8 @@ class WorkbenchApp:
         when the hold ends (the browser would otherwise handle the panel's updates before drawing the
         mark). True if ``kind`` was kept."""
         with self._gui_lock:
+            if self._gui_stopped:
+                return True  # the server has stopped: no panel to refresh
             left = self._gui_hold_until - time.monotonic()
             if left <= 0:
                 return False
