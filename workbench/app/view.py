@@ -24,6 +24,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -38,7 +39,15 @@ from workbench.app.panels.load import LoadPanel
 from workbench.app.panels.metrics import MetricsPanel
 from workbench.app.panels.segment import SegmentPanel
 from workbench.app.panels.session import SessionPanel
-from workbench.app.panes import DRAG_COLOR, INSIDE_COLOR, OUTSIDE_COLOR, SPRING_COLOR, BoardPanes, Mark
+from workbench.app.panes import (
+    DRAG_COLOR,
+    INSIDE_COLOR,
+    OUTSIDE_COLOR,
+    SELECTED_COLOR,
+    SPRING_COLOR,
+    BoardPanes,
+    Mark,
+)
 from workbench.app.picking import ClickEvent, GestureInput
 from workbench.app.publisher import LatestPublisher
 from workbench.app.state import Frame, WorkbenchState
@@ -47,7 +56,6 @@ from workbench.types import FloatArray
 
 log = logging.getLogger(__name__)
 
-SELECTED_COLOR = (255, 60, 200)
 #: highest rate (1/s) of surface updates sent to the browser while the user works
 LIVE_PUSH_HZ = 60.0
 #: ... and while *Segment* runs its automatic stages: the progress bar says how far it is, and a browser
@@ -61,6 +69,14 @@ def engine_has(command: str) -> bool:
     from workbench.segmentation import SegmentationModel
 
     return command in SegmentationModel.COMMANDS
+
+
+@dataclass(frozen=True)
+class _Provisional:
+    """A gesture's provisional surface waiting in the publisher: its mark and the vertices (n, 3) mm."""
+
+    mark: Mark
+    vertices: FloatArray
 
 
 class WorkbenchApp:
@@ -123,9 +139,16 @@ class WorkbenchApp:
         self.push_log: deque[tuple[float, int]] = deque(maxlen=10000)
         #: (monotonic time, gesture ids) of every push: when each gesture was first drawn by the engine.
         self.shown_gestures: deque[tuple[float, tuple[int, ...]]] = deque(maxlen=10000)
+        #: monotonic s until which the panel's refresh after a command waits (a gesture's mark is drawn
+        #: first, see :meth:`show_mark_now`), and the state events kept for then
+        self._gui_hold_until = 0.0
+        self._gui_pending: list[str] = []
+        self._gui_timer: threading.Timer | None = None
+        self._gui_lock = threading.Lock()
+        self._gui_stopped = False
 
         self._build_gui()
-        self._publisher: LatestPublisher[Frame] = LatestPublisher(
+        self._publisher: LatestPublisher[Frame | _Provisional] = LatestPublisher(
             self._push_mesh, max_rate_hz=LIVE_PUSH_HZ, name="mesh-publisher"
         )
         self._metrics_publisher: LatestPublisher[int] = LatestPublisher(
@@ -157,6 +180,11 @@ class WorkbenchApp:
         panels = getattr(self, "panels", None)
         if panels is not None:
             panels.close()
+        with self._gui_lock:  # a panel refresh kept for after a gesture's hold is not needed any more
+            if self._gui_timer is not None:
+                self._gui_timer.cancel()
+            self._gui_timer, self._gui_pending = None, []
+            self._gui_stopped = True
         self.state.close()
         self._publisher.close()
         self._metrics_publisher.close()
@@ -289,6 +317,8 @@ class WorkbenchApp:
 
     # --- state events ------------------------------------------------------------------------------
     def _on_event(self, kind: str) -> None:
+        if kind in ("command", "run") and self._hold_gui(kind):
+            return
         if kind == "target":
             self.show_target()
         elif kind == "model":
@@ -299,6 +329,34 @@ class WorkbenchApp:
             f = self.state.frame
             if f is not None:
                 self.segment_panel.show_mode(f.mode)
+
+    def _hold_gui(self, kind: str) -> bool:
+        """While a gesture's mark is on its way to the browser, keep a state event's panel refresh for
+        when the hold ends (the browser would otherwise handle the panel's updates before drawing the
+        mark). True if ``kind`` was kept."""
+        with self._gui_lock:
+            if self._gui_stopped:
+                return True  # the server has stopped: no panel to refresh
+            left = self._gui_hold_until - time.monotonic()
+            if left <= 0:
+                return False
+            if kind not in self._gui_pending:
+                self._gui_pending.append(kind)
+            if self._gui_timer is None:
+                self._gui_timer = threading.Timer(left, self._release_gui)
+                self._gui_timer.daemon = True
+                self._gui_timer.start()
+            return True
+
+    def _release_gui(self) -> None:
+        """The hold ended: run the kept state events' refreshes (each kind once, in order)."""
+        with self._gui_lock:
+            kinds, self._gui_pending, self._gui_timer = self._gui_pending, [], None
+        for kind in kinds:
+            try:
+                self._on_event(kind)
+            except Exception:
+                log.exception("panel refresh after %s failed", kind)
 
     def _refresh_status(self) -> None:
         st = self.state
@@ -403,11 +461,14 @@ class WorkbenchApp:
         self.segment_panel.show_mode(frame.mode)
 
     def _offer(self, frame: Frame) -> None:
-        """Engine thread: hand the newest frame to the publishers (returns at once)."""
+        """Engine thread: hand the newest frame to the publishers (returns at once). While a previewed
+        gesture waits for the engine, frames computed without it are not drawn over the preview (the
+        gesture's end offers the state's frame again, :meth:`redraw_frame`)."""
         hz = SEGMENT_PUSH_HZ if self.segment_panel.segmenting else LIVE_PUSH_HZ
         if self._publisher.max_rate_hz != hz:
             self._publisher.max_rate_hz = hz
-        self._publisher.offer(frame)
+        if time.monotonic() >= self.gestures.hold_until:
+            self._publisher.offer(frame)
         self._metrics_publisher.offer(frame.iteration)
 
     def redraw_frame(self) -> None:
@@ -416,8 +477,33 @@ class WorkbenchApp:
         if f is not None:
             self._publisher.offer(f)
 
-    def _push_mesh(self, frame: Frame) -> None:
-        """Publisher thread: send vertices, contours and the marks to the browser."""
+    def show_mark_now(self, mark: Mark, hold_s: float = 0.0) -> None:
+        """Send a gesture's mark to the browser at once, alone (see :meth:`BoardPanes.preview_mark`), and
+        send no surface update nor the panel's refresh after the gesture's command for ``hold_s`` seconds
+        after it, so that the browser draws the mark first."""
+        if hold_s > 0:
+            until = time.monotonic() + hold_s
+            self._publisher.hold_until(until)
+            with self._gui_lock:
+                self._gui_hold_until = until
+        with self.view_lock:
+            self.panes.preview_mark(mark)
+        self.server.flush()
+
+    def offer_preview(self, mark: Mark, vertices: FloatArray | None) -> None:
+        """Hand a gesture's provisional surface (n, 3) mm to the publisher: drawn with the gesture's mark
+        when the publisher's hold ends, unless the engine's frame replaced it before (None: nothing)."""
+        if vertices is not None:
+            self._publisher.offer(_Provisional(mark, np.asarray(vertices, dtype=np.float64)))
+
+    def _push_mesh(self, frame: Frame | _Provisional) -> None:
+        """Publisher thread: send vertices, contours and the marks to the browser (a frame of the
+        engine's, or a gesture's provisional surface)."""
+        if isinstance(frame, _Provisional):
+            if time.monotonic() < self.gestures.hold_until:  # the gesture still waits for the engine
+                with self.view_lock:
+                    self.panes.preview(frame.mark, frame.vertices)
+            return
         if time.monotonic() < self.gestures.hold_until:
             return  # a previewed gesture waits for the engine; redraw_frame follows
         with self.view_lock:
