@@ -81,6 +81,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ci.add_argument("--out", required=True, help="output folder (written whole or not at all)")
     ci.add_argument("--seed", type=int, default=0, help="noise seed (default 0); the motion does not depend on it")
     ci.add_argument("--force", action="store_true", help="replace --out even when it holds other files")
+    ci.add_argument("--no-tags", action="store_true",
+                    help="no tagged stacks (by default three per frame: tags normal to x, y and z)")
     ci.set_defaults(func=_cmd_cine)
 
 
@@ -90,13 +92,18 @@ def _cmd_cine(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     bar = ProgressBar()
-    index = write_cine(args.out, seed=args.seed, force=args.force, progress=lambda f, what: bar(f, what))
+    index = write_cine(args.out, seed=args.seed, force=args.force, tags=not args.no_tags,
+                       progress=lambda f, what: bar(f, what))
     bar.done()
     s = index["seconds"]
     st = index["stack"]
     print(f"wrote {index['n_frames']} cine frames ({index['times_s'][-1]:.2f} s, one sagittal stack each: "
           f"{st['inplane_mm']} mm in-plane, {st['slice_thickness_mm']} mm slices) and their truth to {args.out}")
-    print(f"simulation {s['simulation']:.1f} s, rendering {s['render_and_write']:.1f} s, fields {s['fields']:.1f} s; "
+    if index.get("tagged"):
+        print(f"tagged stacks per frame: {', '.join(index['tagged']['acquisitions'])} "
+              f"({index['tagged']['spacing_mm']} mm tag period, T1 {index['tagged']['t1_s']} s)")
+    print(f"simulation {s['simulation']:.1f} s, rendering {s['render_and_write']:.1f} s, tags {s['tags']:.1f} s, "
+          f"fields {s['fields']:.1f} s; "
           f"total {time.perf_counter() - t0:.1f} s")
     return 0
 

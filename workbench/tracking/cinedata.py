@@ -72,6 +72,27 @@ class CineFolder:
 
         return read_volume(self.frame_dir(frame) / "cine.nii.gz")
 
+    @property
+    def tag_names(self) -> tuple[str, ...]:
+        """The tagged acquisitions of the folder (e.g. ("x", "y", "z")), () when it has none."""
+        tagged = self.index.get("tagged") or {}
+        names = tuple(sorted(tagged.get("acquisitions", {})))
+        if not names or not all((self.frame_dir(f) / f"tag_{n}.nii.gz").is_file()
+                                for f in range(self.n_frames) for n in names):
+            return ()
+        return names
+
+    def tagged(self, frame: int, name: str) -> Volume:
+        """The frame's tagged stack ``name`` (tags normal to that axis; mm)."""
+        from workbench.imaging.io import read_volume
+
+        return read_volume(self.frame_dir(frame) / f"tag_{name}.nii.gz")
+
+    @property
+    def tag_spacing_mm(self) -> float:
+        """The tag period (mm) written in the index."""
+        return float((self.index.get("tagged") or {})["spacing_mm"])
+
     def labels(self, frame: int) -> Volume:
         """Truth label map (uint8, 1 = tongue) on the fine grid."""
         from workbench.imaging.io import read_volume

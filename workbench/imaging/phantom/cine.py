@@ -205,23 +205,42 @@ def acquire_frame(labels: np.ndarray, affine: np.ndarray, rng: np.random.Generat
     """One sagittal cine stack from a fine label map (I, J, K) on ``affine`` (isotropic, axis-aligned):
     intensities by :data:`INTENSITY`, slabs ``thickness`` mm along x (as far apart), 2 x 2 in-plane block
     means, Rician noise of ``sigma`` when ``rng`` is given. Returns the stack as a Volume (float32)."""
-    from workbench.imaging.phantom.render import rician, slab_average, slice_positions
-
-    spacing = float(affine[0, 0])
     lut = np.zeros(256, dtype=np.float32)
     for code, value in INTENSITY.items():
         lut[code] = value
-    img = lut[labels]
-    centres = slice_positions(img.shape[0], spacing, thickness)
-    slab = slab_average(img, 0, centres, thickness / spacing)
+    return acquire_image(lut[labels], affine, rng, thickness=thickness, sigma=sigma)
+
+
+def acquire_image(image: np.ndarray, affine: np.ndarray, rng: np.random.Generator | None, *, axis: int = 0,
+                  thickness: float = THICKNESS_MM, sigma: float = NOISE_SIGMA,
+                  metadata: dict[str, object] | None = None) -> Volume:
+    """One multi-slice stack of a fine object ``image`` (I, J, K) float32 on ``affine`` (isotropic,
+    axis-aligned): slabs ``thickness`` mm along grid ``axis`` (0 sagittal, 1 coronal, 2 axial; as far
+    apart, each slice the exact mean of the object over its slab), 2 x 2 in-plane block means, Rician
+    noise of ``sigma`` when ``rng`` is given. Returns the stack as a Volume (float32), by default with
+    the cine stack's metadata."""
+    from workbench.imaging.phantom.render import rician, slab_average, slice_positions
+
+    if axis not in (0, 1, 2):
+        raise InputError(f"the slice axis must be 0, 1 or 2, got {axis}", "axis")
+    spacing = float(affine[0, 0])
+    img = np.asarray(image, dtype=np.float32)
+    centres = slice_positions(img.shape[axis], spacing, thickness)
+    slab = np.moveaxis(slab_average(img, axis, centres, thickness / spacing), axis, 0)
     j, k = slab.shape[1] // 2, slab.shape[2] // 2
     data = slab[:, : 2 * j, : 2 * k].reshape(slab.shape[0], j, 2, k, 2).mean(axis=(2, 4))
     if rng is not None and sigma > 0:
         data = rician(data, sigma, rng)
-    aff = np.diag([thickness, 2 * spacing, 2 * spacing, 1.0])
-    aff[:3, 3] = affine[:3, 3] + np.array([centres[0] * spacing, 0.5 * spacing, 0.5 * spacing])
-    return Volume(data.astype(np.float32), aff, {"modality": "MR", "kind": "cine stack", "orientation": "sagittal",
-                                                 "slice_thickness_mm": thickness})
+    data = np.moveaxis(data, 0, axis)
+    diag = [2 * spacing] * 3
+    diag[axis] = thickness
+    off = np.full(3, 0.5 * spacing)
+    off[axis] = centres[0] * spacing
+    aff = np.diag([*diag, 1.0])
+    aff[:3, 3] = affine[:3, 3] + off
+    meta: dict[str, object] = ({"modality": "MR", "kind": "cine stack", "orientation": "sagittal",
+                                "slice_thickness_mm": thickness} if metadata is None else dict(metadata))
+    return Volume(data.astype(np.float32), aff, meta)
 
 
 def displacement_fields(truth: CineTruth, spacing: float = FIELD_MM,

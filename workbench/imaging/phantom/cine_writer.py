@@ -11,10 +11,14 @@ Layout of ``OUT``::
     frames/NN/cine.nii.gz          the frame's sagittal stack (1.875 x 1.875 mm in-plane, 6 mm slices)
     frames/NN/labels.nii.gz        truth labels on the fine isotropic grid
     frames/NN/tongue.ply, mandible.ply, hyoid.ply    truth surfaces (mm)
+    frames/NN/tag_x.nii.gz, tag_y.nii.gz, tag_z.nii.gz
+                                   tagged stacks (tags normal to x: axial; to y, z: sagittal), unless
+                                   ``tags=False`` (:mod:`workbench.imaging.phantom.cine_tags`)
     cine.png                       frames 0, 8, 12, 16, 21 with the truth outline, and the activations
 
 Everything is a function of the seed (the noise) and of the pattern (the motion): the same seed writes
-the same images.
+the same images. The tagged stacks' noise has streams of its own: the cine stacks, labels, surfaces and
+fields are the same with or without them.
 """
 
 from __future__ import annotations
@@ -70,9 +74,10 @@ def _csv(times: np.ndarray, acts: dict[str, np.ndarray]) -> str:
 
 
 def write_cine(out: str | Path, *, seed: int = 0, truth: CineTruth | None = None, force: bool = False,
-               progress: Callable[[float, str], None] | None = None) -> dict[str, Any]:
+               tags: bool = True, progress: Callable[[float, str], None] | None = None) -> dict[str, Any]:
     """Simulates (unless ``truth`` is given), renders and writes the cine subject into ``out`` (written
-    whole or not at all). Returns the index written to ``cine.json``."""
+    whole or not at all), with the tagged stacks unless ``tags`` is False. Returns the index written to
+    ``cine.json``."""
     from workbench.imaging.io import write_surface
     from workbench.imaging.phantom.cohort import save_volume
     from workbench.outputs import atomic_write_text, output_folder
@@ -85,6 +90,14 @@ def write_cine(out: str | Path, *, seed: int = 0, truth: CineTruth | None = None
     t_sim = time.perf_counter() - t0
     aff, shape = fine_grid(truth)
     t1 = time.perf_counter()
+    t_tags = 0.0
+    motion = None
+    if tags:
+        from workbench.imaging.phantom.cine_tags import TongueMotion
+
+        motion = TongueMotion.of(truth, FINE_MM)
+        t_tags += time.perf_counter() - t1
+    tag_geometry: dict[str, Any] = {}
     with dest as folder:
         root = folder.file("frames")
         root.mkdir()
@@ -105,9 +118,19 @@ def write_cine(out: str | Path, *, seed: int = 0, truth: CineTruth | None = None
             for b in ("mandible", "hyoid"):
                 if b in truth.rest_bodies:
                     write_surface(*truth.body_surface(b, f), d / f"{b}.ply")
+            if motion is not None:
+                from workbench.imaging.phantom.cine_tags import acquire_tagged
+
+                t_a = time.perf_counter()
+                for name, vol in acquire_tagged(truth, f, lab, aff, motion, seed).items():
+                    save_volume(vol, d / f"tag_{name}.nii.gz")
+                    tag_geometry[name] = {"shape": list(vol.shape), "affine": np.asarray(vol.affine).tolist(),
+                                          "orientation": vol.metadata["orientation"],
+                                          "tag_direction": vol.metadata["tag_direction"]}
+                t_tags += time.perf_counter() - t_a
             volumes.append(int((lab == 1).sum()))
             report(0.5 + 0.35 * (f + 1) / truth.n_frames, "rendering the frames")
-        t_render = time.perf_counter() - t1
+        t_render = time.perf_counter() - t1 - t_tags
         t2 = time.perf_counter()
         fields, faff, inside = displacement_fields(truth)
         np.savez_compressed(folder.file("displacement.npz"), fields=fields, affine=faff, times=truth.times,
@@ -129,8 +152,9 @@ def write_cine(out: str | Path, *, seed: int = 0, truth: CineTruth | None = None
             "labels_grid": {"spacing_mm": FINE_MM, "shape": list(shape), "affine": aff.tolist(),
                             "labels": {str(k): v for k, v in LABELS.items()}},
             "field_grid": {"spacing_mm": FIELD_MM, "shape": list(fields.shape[1:4]), "affine": faff.tolist()},
+            "tagged": _tag_index(tag_geometry) if motion is not None else None,
             "tongue_label_voxels": volumes,
-            "seconds": {"simulation": t_sim, "render_and_write": t_render, "fields": t_fields,
+            "seconds": {"simulation": t_sim, "render_and_write": t_render, "tags": t_tags, "fields": t_fields,
                         "total": time.perf_counter() - t0},
         }
         atomic_write_text(folder.file("cine.json"), json.dumps(index, indent=1) + "\n")
@@ -141,6 +165,14 @@ def write_cine(out: str | Path, *, seed: int = 0, truth: CineTruth | None = None
         for name in TOP_LEVEL:
             folder.written(name)
     return index
+
+
+def _tag_index(geometry: dict[str, Any]) -> dict[str, Any]:
+    from workbench.imaging.phantom.cine_tags import TAG_SPACING_MM, TAG_T1_S
+
+    return {"files": "frames/NN/tag_{name}.nii.gz", "spacing_mm": TAG_SPACING_MM, "t1_s": TAG_T1_S,
+            "modulation": "rho (1 - a + a (1 + cos(2 pi X_d / spacing)) / 2), a = exp(-t / T1), X the frame-0 "
+                          "position of the tissue", "noise_sigma": NOISE_SIGMA, "acquisitions": geometry}
 
 
 def _peaks(truth: CineTruth) -> list[tuple[float, float]]:
