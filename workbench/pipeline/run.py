@@ -54,6 +54,8 @@ SHARED = [
     "the frame-0 segmentation's source tongue is the truth's frame-0 tongue under a known smooth deformation, "
     "in the same head, imaged by the same protocol (workbench cine track)",
     "the simulated expert's 10 gestures on frame 0 are placed from the truth surface",
+    "the tagged stacks (when the cine has them) are rendered from the same FE motion as the truth field "
+    "(tag planes carried by it); the tracking reads the images, never the truth field",
     "the airway segmentation's threshold fraction and section growth were chosen on frames 0 and 16 of the "
     "seed-0 cine",
     "the label grid's extent (it cuts the airway at the same height for the image and the truth airway)",
@@ -62,7 +64,8 @@ NOT_SHARED = [
     "the FE mesh: the solution meshes the tracked frame-0 surface (mixed elements) and registers the generic "
     "tongue onto it; the truth used the generic hexahedral mesh",
     "the markers: points of a grid inside the tracked tongue, embedded in the subject mesh, not truth nodes",
-    "the motion: the displacement fields estimated from the tracked surfaces, not the node displacements",
+    "the motion: the displacement fields estimated from the images (the tagged stacks' harmonic phase with the "
+    "tracked surfaces, or the tracked surfaces alone when the cine has no tags), not the node displacements",
     "the airway: segmented from each frame's image, not the truth label",
     "frames 1.. get no gestures and no truth",
 ]
@@ -317,7 +320,8 @@ def _results(cine: Any, n: int, opt: PipelineOptions, track: dict[str, Any], inv
                          "structures": {"tongue": {"dice": s["frame0_dice"], "mhd": s["frame0_mhd"]}}},
         "field": {"frames": [{k: r[k] for k in ("frame", "time_s", "field_mean", "field_p95", "motion_mean")}
                              for r in rows],
-                  "summary": {k: v for k, v in s.items() if k.startswith(("field", "frames_meeting_field", "motion"))}},
+                  "summary": {k: v for k, v in s.items() if k.startswith(("field", "frames_meeting_field", "motion"))},
+                  "method": track.get("field_method", "surfaces")},
         "inverse": inv_sum,
         "acoustics": acoustics,
         "targets": targets,

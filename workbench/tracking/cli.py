@@ -25,6 +25,8 @@ def register(subparsers: Any) -> None:
     t.add_argument("--expert", default=None, metavar="JSON",
                    help='more simulated-expert budgets per frame, e.g. \'{"12": 3}\'')
     t.add_argument("--seed", type=int, default=0, help="seed of the frame-0 source (its deformation and noise)")
+    t.add_argument("--no-tags", action="store_true",
+                   help="estimate the fields from the tracked surfaces only, even when the cine has tagged stacks")
     t.add_argument("--force", action="store_true", help="replace --out even when it holds other files")
     t.set_defaults(func=_cmd_track)
 
@@ -46,7 +48,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
     bar = ProgressBar()
     cmd = "workbench " + " ".join(sys.argv[1:]) if sys.argv else "workbench cine track"
     result = track_cine(args.cine_dir, args.out, frames=args.frames, frame0_budget=args.gestures,
-                        expert_budget=_budgets(args.expert), seed=args.seed, force=args.force,
+                        expert_budget=_budgets(args.expert), seed=args.seed, force=args.force, tags=not args.no_tags,
                         progress=lambda f, what: bar(f, what), command=cmd)
     bar.done()
     print(format_table(result))

@@ -6,6 +6,12 @@ Layout of ``OUT``::
                          against the targets, settings and timings (format ``workbench-cine-tracking``)
     displacement.npz     the estimated fields in the inverse module's NPZ format (plus ``inside``)
     surfaces/NN.ply      the tracked tongue surface of every frame (one mesh, mm)
+
+The fields come from the tagged stacks when the cine folder has them (:mod:`workbench.tracking.tags`:
+harmonic phase tracking inside the tracked tongue, fitted with the tracked surfaces' normal motion) and
+from the tracked surfaces alone otherwise (:func:`~workbench.tracking.motion.fields_from_surfaces`);
+``field_method`` in ``tracking.json`` says which. With tags, the surface-only estimate is scored too
+(``field_mean_surfaces``, ``field_p95_surfaces`` per frame), for comparison.
 """
 
 from __future__ import annotations
@@ -19,9 +25,10 @@ import numpy as np
 
 from workbench.errors import InputError
 from workbench.tracking.cinedata import CineFolder, perturbed_source
-from workbench.tracking.evaluate import evaluate
+from workbench.tracking.evaluate import evaluate, field_errors
 from workbench.tracking.motion import fields_from_surfaces, save_fields
 from workbench.tracking.propagate import ITERATIONS, PROPAGATE, Gesture, propagate
+from workbench.tracking.tags import fields_from_tags, tag_settings
 from workbench.types import StrPath
 
 TRACKING_FORMAT = "workbench-cine-tracking"
@@ -48,19 +55,23 @@ def summarise(rows: Sequence[Mapping[str, Any]], gesture_frames: Sequence[int]) 
                    field_p95_max=max(r["field_p95"] for r in moving),
                    frames_meeting_field=sum(r["field_mean"] <= TARGETS["field_error_mm"] for r in moving),
                    motion_mean_max=max(r["motion_mean"] for r in moving))
+        if all("field_mean_surfaces" in r for r in moving):
+            out.update(field_mean_max_surfaces=max(r["field_mean_surfaces"] for r in moving),
+                       field_mean_mean_surfaces=float(np.mean([r["field_mean_surfaces"] for r in moving])))
     return out
 
 
 def track_cine(cine_dir: StrPath, out: StrPath | None = None, *, frames: int | None = None,
                frame0_budget: int = 10, expert_budget: Mapping[int, int] | None = None,
                gestures: Mapping[int, Sequence[Gesture]] | None = None, seed: int = 0, force: bool = False,
-               workers: int = 1, progress: Callable[[float, str], None] | None = None,
+               workers: int = 1, tags: bool = True, progress: Callable[[float, str], None] | None = None,
                command: str = "") -> dict[str, Any]:
     """Tracks the tongue through the first ``frames`` frames (default all) of ``cine_dir``.
 
     frame0_budget: the simulated expert's drags on frame 0 (on its truth surface); expert_budget: more
     such budgets per frame (frame -> drags); gestures: explicit engine commands per frame (see
-    :func:`~workbench.tracking.propagate.propagate`). Writes ``out`` (see the module docstring) when given.
+    :func:`~workbench.tracking.propagate.propagate`); tags: use the cine's tagged stacks for the fields
+    when it has them (False: the tracked surfaces only). Writes ``out`` (see the module docstring) when given.
     Returns the report (the content of ``tracking.json``).
     """
     report = progress or (lambda f, m: None)
@@ -82,11 +93,25 @@ def track_cine(cine_dir: StrPath, out: StrPath | None = None, *, frames: int | N
     t2 = time.perf_counter()
     series, inside = fields_from_surfaces(prop.vertices, prop.faces, cine.times[:n])
     t_field = time.perf_counter() - t2
+    names = cine.tag_names if tags else ()
+    t_tags = 0.0
+    surface_series = series
+    tag_info: dict[str, Any] | None = None
+    if names:
+        t4 = time.perf_counter()
+        series, inside, tag_info = fields_from_tags(
+            cine.tagged, names, cine.tag_spacing_mm, prop.vertices, prop.faces, cine.times[:n],
+            surface_series=surface_series, progress=lambda f, m: report(0.8 + 0.05 * f, f"tags: {m}"))
+        t_tags = time.perf_counter() - t4
     report(0.85, "evaluation against the truth")
     t3 = time.perf_counter()
     rows = evaluate(cine, prop.vertices, prop.faces, series, workers=workers)
     for r, fr in zip(rows, prop.frames, strict=True):
         r.update(gestures=fr.gestures, iterations=fr.iterations, seconds=fr.seconds)
+    if names:
+        tf, taff, tin = cine.truth_fields()
+        for r, e in zip(rows, field_errors(surface_series, tf[:n], taff, tin), strict=True):
+            r.update(field_mean_surfaces=e["field_mean"], field_p95_surfaces=e["field_p95"])
     t_eval = time.perf_counter() - t3
     gesture_frames = sorted({f for f, b in budgets.items() if b > 0} | {int(f) for f in (gestures or {})})
     result: dict[str, Any] = {
@@ -95,9 +120,17 @@ def track_cine(cine_dir: StrPath, out: StrPath | None = None, *, frames: int | N
                   "(tracking.cinedata.smooth_perturbation), with its own image rendered by the cine acquisition "
                   "in the same head, seed " + str(seed),
         "frame0_gestures": budgets[0], "gesture_frames": gesture_frames,
-        "settings": {"iterations": ITERATIONS, "propagate_overrides": PROPAGATE, "frame0_preset": "validated, no prior"},
+        "field_method": "tags" if names else "surfaces",
+        "field_method_note": (f"harmonic phase of the tagged stacks {', '.join(names)} inside the tracked tongue, "
+                              "fitted with the tracked surfaces' normal motion (tracking.tags)") if names else
+                             ("the tracked surfaces only (tracking.motion.fields_from_surfaces)"
+                              + ("; the cine has tagged stacks, not used" if cine.tag_names else
+                                 "; the cine has no tagged stacks")),
+        "settings": {"iterations": ITERATIONS, "propagate_overrides": PROPAGATE, "frame0_preset": "validated, no prior",
+                     **({"tags": {**tag_settings(), **(tag_info or {})}} if names else {})},
         "targets": TARGETS, "summary": summarise(rows, gesture_frames), "frames": rows,
-        "seconds": {"source": t_src, "propagation": t_prop, "fields": t_field, "evaluation": t_eval,
+        "seconds": {"source": t_src, "propagation": t_prop, "fields": t_field, "tag_fields": t_tags,
+                    "evaluation": t_eval,
                     "total": time.perf_counter() - t0},
     }
     if out is not None:
@@ -125,12 +158,15 @@ def _write(out: StrPath, prop: Any, series: Any, inside: np.ndarray, result: dic
 
 def format_table(result: Mapping[str, Any]) -> str:
     """The per-frame table and the summary against the targets, as text."""
+    cmp = all("field_mean_surfaces" in r for r in result["frames"])
     lines = [f"{'frame':>5} {'t s':>6} {'gest':>4} {'Dice %':>7} {'MHD mm':>7} {'field mean':>10} {'field p95':>9} "
-             f"{'|u| mean':>8}"]
+             f"{'|u| mean':>8}" + (f" {'surf-only mean':>14}" if cmp else "")]
     for r in result["frames"]:
         lines.append(f"{r['frame']:>5} {r['time_s']:>6.3f} {r['gestures']:>4} {r['dice']:>7.1f} {r['mhd']:>7.2f} "
-                     f"{r['field_mean']:>10.2f} {r['field_p95']:>9.2f} {r['motion_mean']:>8.2f}")
+                     f"{r['field_mean']:>10.2f} {r['field_p95']:>9.2f} {r['motion_mean']:>8.2f}"
+                     + (f" {r['field_mean_surfaces']:>14.2f}" if cmp else ""))
     s = result["summary"]
+    lines.append(f"fields from: {result.get('field_method_note', 'the tracked surfaces')}")
     lines.append(f"frame 0: Dice {s['frame0_dice']:.1f} % after {result['frame0_gestures']} gestures")
     if "propagated_dice_min" in s:
         lines.append(f"propagated frames (no gestures): Dice min {s['propagated_dice_min']:.1f} %, mean "
@@ -141,4 +177,7 @@ def format_table(result: Mapping[str, Any]) -> str:
                      f"{s['field_mean_max']:.2f} mm, worst p95 {s['field_p95_max']:.2f} mm; "
                      f"{s['frames_meeting_field']} of {len(result['frames']) - 1} frames <= "
                      f"{TARGETS['field_error_mm']:.0f} mm (motion up to {s['motion_mean_max']:.2f} mm mean)")
+    if "field_mean_mean_surfaces" in s:
+        lines.append(f"surface-only field error for comparison: mean over frames {s['field_mean_mean_surfaces']:.2f} mm, "
+                     f"worst frame mean {s['field_mean_max_surfaces']:.2f} mm")
     return "\n".join(lines)
