@@ -5,13 +5,14 @@ Tagged images (:mod:`workbench.imaging.phantom.cine_tags`): per frame n and tag 
 tag period ``L`` mm, k = 2 pi / L) an image I_d,n ~ rho (c_n + b_n cos(k X_d(x))), X(x) the frame-0
 position of the tissue at x. Its harmonic phase is k X_d(x); it moves with the tissue.
 
-1. **Harmonic images** (:func:`harmonic_image`). Each tagged stack is resampled (trilinear) on one
-   isotropic analysis grid; inside the frame's tongue mask (the tracked surface rasterised, eroded by
-   ``ERODE_MM``) the local mean is removed (Gaussian normalised convolution, sigma ``MEAN_SIGMA_MM``) and
-   the rest demodulated by exp(-i k x_d) and low-passed the same way (sigma ``HARMONIC_SIGMA_MM``): the
-   complex H_d,n(x) = A exp(i psi), psi = k (X_d(x) - x_d) = -k u_d(X(x)). Working only inside the mask
-   keeps the static tags of the tissue around the tongue out; the normalised convolution keeps the
-   estimate defined up to the mask's edge.
+1. **Harmonic images** (:func:`harmonic_image`). On each tagged stack's own grid, slice by slice, inside
+   the frame's tongue mask (the tracked surface rasterised on that grid, eroded by ``ERODE_MM`` in-plane)
+   the local mean is removed (Gaussian normalised convolution, sigma ``MEAN_SIGMA_MM``) and the rest
+   demodulated by exp(-i k x_d) and low-passed the same way (sigma ``HARMONIC_SIGMA_MM``): the complex
+   H_d,n(x) = A exp(i psi), psi = k (X_d(x) - x_d) = -k u_d(X(x)). Working only inside the mask keeps the
+   static tags of the tissue around the tongue out; the normalised convolution keeps the estimate defined
+   up to the mask's edge. The demodulated harmonic varies slowly, so it (not the tagged image) is then
+   interpolated (trilinear) onto one isotropic analysis grid, where the acquisitions meet.
 2. **Tracking** (:func:`track_points`). A material point X (a field-grid point inside the frame-0 mask) is
    at x_n = X + u_n(X) in frame n with psi_d(x_n, n) = psi_d(X, 0) - k u_d: fixed-point iteration
    u <- (psi(X, 0) - psi(X + u, n)) / k, the 2 pi ambiguity resolved towards frame n - 1's u (the
@@ -47,6 +48,8 @@ ERODE_MM = 1.25
 #: Gaussian sigmas (mm) of the local mean and of the harmonic low-pass
 MEAN_SIGMA_MM = 3.5
 HARMONIC_SIGMA_MM = 3.0
+#: low-pass passes, each demodulated by the phase of the one before
+HARMONIC_PASSES = 1
 #: a harmonic value counts where the mask's Gaussian weight is at least this
 MIN_SUPPORT = 0.2
 #: fixed-point iterations of the phase match per frame
@@ -63,7 +66,8 @@ CG_MAXITER = 600
 def tag_settings() -> dict[str, float]:
     """The method's settings (module constants), for the record."""
     return {"analysis_mm": ANALYSIS_MM, "erode_mm": ERODE_MM, "mean_sigma_mm": MEAN_SIGMA_MM,
-            "harmonic_sigma_mm": HARMONIC_SIGMA_MM, "min_support": MIN_SUPPORT,
+            "harmonic_sigma_mm": HARMONIC_SIGMA_MM, "harmonic_passes": HARMONIC_PASSES,
+            "min_support": MIN_SUPPORT,
             "track_iterations": TRACK_ITERATIONS, "surface_weight": SURFACE_WEIGHT, "smoothness": SMOOTHNESS,
             "divergence": DIVERGENCE, "cg_rtol": CG_RTOL}
 
@@ -108,48 +112,73 @@ class AnalysisGrid:
         return ndimage.map_coordinates(data, ijk, order=1, mode="nearest")
 
 
-def resample(stack: Volume, grid: AnalysisGrid) -> np.ndarray:
-    """(I, J, K) float32: ``stack`` trilinearly on ``grid`` (edge values outside)."""
-    ijk = stack.world_to_voxel(grid.points()).T
-    out = ndimage.map_coordinates(np.asarray(stack.data, dtype=np.float32), ijk, order=1, mode="nearest")
-    return out.reshape(grid.shape).astype(np.float32)
-
-
-def _normalised(values: np.ndarray, weight: np.ndarray, sigma_vox: float,
-                weight_blur: np.ndarray | None = None) -> np.ndarray:
-    """Gaussian normalised convolution G(w v) / G(w) (real or complex values)."""
-    wb = ndimage.gaussian_filter(weight, sigma_vox, mode="constant") if weight_blur is None else weight_blur
-    wv = weight * values
-    if np.iscomplexobj(wv):
-        num = (ndimage.gaussian_filter(wv.real, sigma_vox, mode="constant")
-               + 1j * ndimage.gaussian_filter(wv.imag, sigma_vox, mode="constant"))
+def resample(data: np.ndarray, affine: np.ndarray, grid: AnalysisGrid) -> np.ndarray:
+    """``data`` (real or complex, on a grid with voxel-to-world ``affine``) trilinearly on ``grid``
+    (I, J, K) (edge values outside)."""
+    ijk = (np.linalg.inv(np.asarray(affine, dtype=np.float64)) @ np.c_[grid.points(), np.ones(int(np.prod(grid.shape)))].T)[:3]
+    if np.iscomplexobj(data):
+        out = (ndimage.map_coordinates(data.real, ijk, order=1, mode="nearest")
+               + 1j * ndimage.map_coordinates(data.imag, ijk, order=1, mode="nearest"))
     else:
-        num = ndimage.gaussian_filter(wv, sigma_vox, mode="constant")
-    return np.asarray(num / np.maximum(wb, 1e-6))
+        out = ndimage.map_coordinates(data, ijk, order=1, mode="nearest")
+    return np.asarray(out).reshape(grid.shape)
 
 
-def harmonic_image(image: np.ndarray, mask: np.ndarray, grid: AnalysisGrid, direction: int, period_mm: float,
+def _gauss(a: np.ndarray, sigmas: Sequence[float]) -> np.ndarray:
+    if np.iscomplexobj(a):
+        return np.asarray(ndimage.gaussian_filter(a.real, sigmas, mode="constant")
+                          + 1j * ndimage.gaussian_filter(a.imag, sigmas, mode="constant"))
+    return np.asarray(ndimage.gaussian_filter(a, sigmas, mode="constant"))
+
+
+def harmonic_image(image: np.ndarray, mask: np.ndarray, affine: np.ndarray, direction: int, period_mm: float,
                    *, mean_sigma_mm: float = MEAN_SIGMA_MM,
-                   harmonic_sigma_mm: float = HARMONIC_SIGMA_MM) -> tuple[np.ndarray, np.ndarray]:
-    """The demodulated first harmonic H (I, J, K) complex of a tagged ``image`` (I, J, K) on ``grid``
-    inside ``mask`` (I, J, K) bool (tags normal to grid axis ``direction``, period ``period_mm`` mm), and
-    its support (I, J, K) float in [0, 1] (the mask's Gaussian weight; the harmonic means little where
-    it is small). Its phase is k (X_d(x) - x_d) (see the module docstring)."""
+                   harmonic_sigma_mm: float = HARMONIC_SIGMA_MM, passes: int = HARMONIC_PASSES
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The demodulated first harmonic H (I, J, K) complex of a tagged ``image`` (I, J, K) on its own
+    axis-aligned grid (``affine`` (4, 4) voxel to world mm) inside ``mask`` (I, J, K) bool (tags normal to
+    world axis ``direction``, period ``period_mm`` mm), and its support (I, J, K) float in [0, 1] (the
+    mask's Gaussian weight; the harmonic means little where it is small). Its phase is k (X_d(x) - x_d)
+    (see the module docstring). The filters work within slices: along an axis spaced more than twice the
+    finest (the slice axis of a multi-slice stack) nothing is smoothed. ``passes`` > 1: the low-pass is
+    repeated on the image demodulated by the phase of the pass before (near the mask's edge a Gaussian
+    average of a sloped phase is biased towards the inside; of a flat one it is not)."""
     if direction not in (0, 1, 2) or not period_mm > 0:
         raise InputError(f"tag direction must be 0, 1 or 2 and the period positive ({direction}, {period_mm})",
                          "tags")
+    aff = np.asarray(affine, dtype=np.float64)
+    step = np.abs(np.diag(aff)[:3])
+    if not np.allclose(aff[:3, :3], np.diag(np.diag(aff)[:3])):
+        raise InputError("the tagged image's grid must be axis-aligned", "affine")
+    in_plane = step <= 2.0 * step.min()
+    s_mean = np.where(in_plane, mean_sigma_mm / step, 0.0)
+    s_harm = np.where(in_plane, harmonic_sigma_mm / step, 0.0)
     w = np.asarray(mask, dtype=np.float64)
     img = np.asarray(image, dtype=np.float64)
-    h = grid.spacing
-    s_mean = mean_sigma_mm / h
-    s_harm = harmonic_sigma_mm / h
-    local = _normalised(img, w, s_mean)
+    local = _gauss(w * img, s_mean) / np.maximum(_gauss(w, s_mean), 1e-6)
     k = 2 * np.pi / period_mm
-    xd = grid.axis(direction).reshape([-1 if c == direction else 1 for c in range(3)])
-    carrier = np.exp(-1j * k * xd)
-    wb = ndimage.gaussian_filter(w, s_harm, mode="constant")
-    hh = _normalised((img - local) * carrier, w, s_harm, wb)
+    n_d = img.shape[direction]
+    xd = (aff[direction, 3] + aff[direction, direction] * np.arange(n_d)).reshape(
+        [-1 if c == direction else 1 for c in range(3)])
+    wb = _gauss(w, s_harm)
+    r = w * (img - local) * np.exp(-1j * k * xd)
+    hh = _gauss(r, s_harm) / np.maximum(wb, 1e-6)
+    for _ in range(passes - 1):
+        # demodulate by the phase found so far: what is left is near flat, and an average over a one-sided
+        # neighbourhood (at the mask's edge) no longer shifts it
+        unit = np.exp(1j * np.angle(hh))
+        hh = unit * _gauss(r * np.conj(unit), s_harm) / np.maximum(wb, 1e-6)
     return hh, wb
+
+
+def _erode_mm(mask: np.ndarray, affine: np.ndarray, mm: float) -> np.ndarray:
+    """``mask`` eroded by about ``mm`` along every axis that is spaced finer than 2 ``mm``."""
+    step = np.abs(np.diag(np.asarray(affine))[:3])
+    n = np.maximum(np.round(mm / step), 0).astype(int)
+    size = tuple(int(2 * v + 1) for v in n)
+    if max(size) <= 1:
+        return mask
+    return np.asarray(ndimage.binary_erosion(mask, structure=np.ones(size, dtype=bool)))
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -300,7 +329,8 @@ def vertex_normals(vertices: FloatArray, faces: IntArray) -> np.ndarray:
 
 def fields_from_tags(tagged: Callable[[int, str], Volume], names: Sequence[str], period_mm: float,
                      vertices: FloatArray, faces: IntArray, times: FloatArray, *,
-                     surface_series: DisplacementSeries | None = None,
+                     surface_series: DisplacementSeries | None = None, surface_weight: float = SURFACE_WEIGHT,
+                     smoothness: float = SMOOTHNESS, divergence: float = DIVERGENCE,
                      progress: Callable[[float, str], None] | None = None) -> tuple[DisplacementSeries, np.ndarray,
                                                                                      dict[str, object]]:
     """Fields relative to frame 0 from tagged stacks and tracked surfaces.
@@ -309,7 +339,8 @@ def fields_from_tags(tagged: Callable[[int, str], Volume], names: Sequence[str],
     are normal to); period_mm: the tag period; vertices: (F, n, 3) mm tracked surfaces (one mesh), faces
     (m, 3); times (F,) s; surface_series: the surface-only estimate on the same grid
     (:func:`~workbench.tracking.motion.fields_from_surfaces`), whose normal motion at the surface enters
-    the fit (none when not given). Returns the series (fields (F, I, J, K, 3) mm on the grid of
+    the fit (none when not given), with ``surface_weight``; ``smoothness`` and ``divergence``: the fit's
+    penalties (:func:`fit_field`). Returns the series (fields (F, I, J, K, 3) mm on the grid of
     :func:`~workbench.tracking.motion.field_grid`), ``inside`` (I, J, K) bool and diagnostics.
     """
     from workbench.geometry import rasterize_surface
@@ -325,19 +356,18 @@ def fields_from_tags(tagged: Callable[[int, str], Volume], names: Sequence[str],
         raise InputError(f"tag acquisitions must be among x, y, z, got {list(names)}", "names")
     dirs = ["xyz".index(nm) for nm in names]
     grid = AnalysisGrid.around(x)
-    erode = max(0, int(round(ERODE_MM / grid.spacing)))
     harm: list[list[np.ndarray]] = [[] for _ in names]
     support: list[np.ndarray] = []
     for n in range(n_f):
-        mask = rasterize_surface(x[n], f, grid.affine, grid.shape)
-        if erode:
-            mask = ndimage.binary_erosion(mask, iterations=erode)
         sup_n = None
         for i, (nm, d) in enumerate(zip(names, dirs, strict=True)):
-            img = resample(tagged(n, nm), grid)
-            hh, sup = harmonic_image(img, mask, grid, d, period_mm)
-            harm[i].append(hh.astype(np.complex64))
-            sup_n = sup
+            stack = tagged(n, nm)
+            smask = rasterize_surface(x[n], f, stack.affine, stack.shape)
+            smask = _erode_mm(smask, stack.affine, ERODE_MM)
+            hh, sup = harmonic_image(np.asarray(stack.data), smask, stack.affine, d, period_mm)
+            harm[i].append(resample(hh, stack.affine, grid).astype(np.complex64))
+            sup_i = resample(sup, stack.affine, grid)
+            sup_n = sup_i if sup_n is None else np.minimum(sup_n, sup_i)
         assert sup_n is not None
         support.append(sup_n.astype(np.float32))
         report(0.6 * (n + 1) / n_f, f"harmonic images, frame {n}")
@@ -365,7 +395,8 @@ def fields_from_tags(tagged: Callable[[int, str], Volume], names: Sequence[str],
         if surface_series is not None:
             su = surface_series.sample_field(surface_series.fields[n], x[0])
         fields[n] = fit_field(shape, FIELD_SPACING_MM, use, u_tag[n], w, surface_matrix=smat, surface_normals=normals,
-                              surface_u=su, x0=fields[n - 1])
+                              surface_u=su, surface_weight=surface_weight, smoothness=smoothness,
+                              divergence=divergence, x0=fields[n - 1])
         report(0.75 + 0.25 * n / max(1, n_f - 1), f"fit, frame {n}")
     series = DisplacementSeries(fields.reshape(n_f, *shape, 3), aff, np.asarray(times, dtype=np.float64))
     diag: dict[str, object] = {"analysis_grid_mm": grid.spacing, "tracked_points": int(use.size),
