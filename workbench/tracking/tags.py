@@ -18,12 +18,14 @@ position of the tissue at x. Its harmonic phase is k X_d(x); it moves with the t
    u <- (psi(X, 0) - psi(X + u, n)) / k, the 2 pi ambiguity resolved towards frame n - 1's u (the
    motion between frames is far below half a tag period). The phase is matched against frame 0's
    (not the previous frame's), so errors do not accumulate; the harmonic magnitude |H| weighs each match.
-3. **Fit** (:func:`fit_field`). On the field grid, per frame, u minimises
+3. **Fit** (:func:`fit_field`). On the field grid, per frame (started from frame n - 1's), u minimises
    sum_i w_i |u(X_i) - u_tag,i|^2 + beta sum_v (n_v . (u(X_v) - r_v))^2 + alpha |grad u|^2
    + gamma (div u)^2 (X_i grid points with tag motion, w_i their weights; X_v frame-0 surface vertices,
    n_v their normals, r_v the surface motion there from :func:`~workbench.tracking.motion.fields_from_surfaces`
    (only its normal part is trusted); the divergence term keeps the field near-incompressible, like the
-   thesis' incompressible spline; sparse least squares, conjugate gradients).
+   thesis' incompressible spline; sparse least squares, conjugate gradients). The surface term is
+   there but off by default (``SURFACE_WEIGHT`` = 0): the surfaces enter through the masks (the harmonic
+   images are taken inside each frame's tracked surface only).
 """
 
 from __future__ import annotations
@@ -54,8 +56,10 @@ HARMONIC_PASSES = 1
 MIN_SUPPORT = 0.2
 #: fixed-point iterations of the phase match per frame
 TRACK_ITERATIONS = 8
-#: fit weights: surface normal term, gradient (smoothness) and divergence penalties
-SURFACE_WEIGHT = 1.0
+#: fit weights: surface normal term, gradient (smoothness) and divergence penalties. The surface term is
+#: off: on the development cine (seed 0) the tracked surfaces' normal motion made the field worse (mean
+#: error over frames 0.30 mm without, 0.32 mm at weight 0.1)
+SURFACE_WEIGHT = 0.0
 SMOOTHNESS = 0.3
 DIVERGENCE = 1.0
 #: conjugate gradients (Jacobi-preconditioned): relative tolerance and iteration cap
@@ -383,7 +387,7 @@ def fields_from_tags(tagged: Callable[[int, str], Volume], names: Sequence[str],
     fields = np.zeros((n_f, int(np.prod(shape)), 3))
     smat = None
     normals = None
-    if surface_series is not None:
+    if surface_series is not None and surface_weight > 0:
         smat = _interp_matrix(x[0], aff, shape)
         normals = vertex_normals(x[0], f)
     for n in range(1, n_f):
@@ -392,7 +396,7 @@ def fields_from_tags(tagged: Callable[[int, str], Volume], names: Sequence[str],
         rel = np.clip(mag[n] / np.maximum(scale, 1e-9), 0, 1) ** 2 * (np.minimum(sup0[use], sup_n) >= MIN_SUPPORT)[:, None]
         w[:, dirs] = rel
         su = None
-        if surface_series is not None:
+        if smat is not None and surface_series is not None:
             su = surface_series.sample_field(surface_series.fields[n], x[0])
         fields[n] = fit_field(shape, FIELD_SPACING_MM, use, u_tag[n], w, surface_matrix=smat, surface_normals=normals,
                               surface_u=su, surface_weight=surface_weight, smoothness=smoothness,
