@@ -8,7 +8,7 @@ Layout of ``OUT``::
     surfaces/NN.ply      the tracked tongue surface of every frame (one mesh, mm)
 
 The fields come from the tagged stacks when the cine folder has them (:mod:`workbench.tracking.tags`:
-harmonic phase tracking inside the tracked tongue, fitted with the tracked surfaces' normal motion) and
+harmonic phase tracking inside the tracked tongue, a divergence-penalised smooth fit) and
 from the tracked surfaces alone otherwise (:func:`~workbench.tracking.motion.fields_from_surfaces`);
 ``field_method`` in ``tracking.json`` says which. With tags, the surface-only estimate is scored too
 (``field_mean_surfaces``, ``field_p95_surfaces`` per frame), for comparison.
@@ -28,7 +28,7 @@ from workbench.tracking.cinedata import CineFolder, perturbed_source
 from workbench.tracking.evaluate import evaluate, field_errors
 from workbench.tracking.motion import fields_from_surfaces, save_fields
 from workbench.tracking.propagate import ITERATIONS, PROPAGATE, Gesture, propagate
-from workbench.tracking.tags import fields_from_tags, tag_settings
+from workbench.tracking.tags import SURFACE_WEIGHT, fields_from_tags, tag_settings
 from workbench.types import StrPath
 
 TRACKING_FORMAT = "workbench-cine-tracking"
@@ -122,7 +122,9 @@ def track_cine(cine_dir: StrPath, out: StrPath | None = None, *, frames: int | N
         "frame0_gestures": budgets[0], "gesture_frames": gesture_frames,
         "field_method": "tags" if names else "surfaces",
         "field_method_note": (f"harmonic phase of the tagged stacks {', '.join(names)} inside the tracked tongue, "
-                              "fitted with the tracked surfaces' normal motion (tracking.tags)") if names else
+                              "divergence-penalised smooth fit" + (" with the tracked surfaces' normal motion"
+                                                                   if SURFACE_WEIGHT > 0 else "")
+                              + " (tracking.tags)") if names else
                              ("the tracked surfaces only (tracking.motion.fields_from_surfaces)"
                               + ("; the cine has tagged stacks, not used" if cine.tag_names else
                                  "; the cine has no tagged stacks")),
