@@ -101,7 +101,7 @@ def track_cine(cine_dir: StrPath, out: StrPath | None = None, *, frames: int | N
         t4 = time.perf_counter()
         series, inside, tag_info = fields_from_tags(
             cine.tagged, names, cine.tag_spacing_mm, prop.vertices, prop.faces, cine.times[:n],
-            surface_series=surface_series, progress=lambda f, m: report(0.8 + 0.05 * f, f"tags: {m}"))
+            surface_series=surface_series, progress=lambda f, m: report(min(0.85, 0.8 + 0.05 * f), f"tags: {m}"))
         t_tags = time.perf_counter() - t4
     report(0.85, "evaluation against the truth")
     t3 = time.perf_counter()
