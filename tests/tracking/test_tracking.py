@@ -74,6 +74,17 @@ def test_field_against_the_truth_field(tracked):
     assert res["summary"]["field_mean_max"] == pytest.approx(max(r["field_mean"] for r in rows[1:]))
 
 
+def test_fields_come_from_the_tags_within_the_target(tracked):
+    _, res = tracked
+    assert res["field_method"] == "tags"
+    rows = res["frames"][1:]
+    # the cine has tagged stacks: every frame within issue #28's 1 mm, and well below the surface-only estimate
+    assert max(r["field_mean"] for r in rows) <= 1.0
+    for r in rows:
+        if r["motion_mean"] > 1.0:
+            assert r["field_mean"] < 0.5 * r["field_mean_surfaces"]
+
+
 def test_files_in_the_inverse_format(tracked, cine_dir):
     out, res = tracked
     series = read_series(out / "displacement.npz")
@@ -138,8 +149,9 @@ def test_cli_prints_the_table_and_refuses_bad_input(cine_dir, tmp_path, capsys):
     assert main(["cine", "track", str(cine_dir), "--out", str(tmp_path / "o"), "--expert", "[1, 2]"]) == 2
     assert "--expert" in capsys.readouterr().err
     assert main(["cine", "track", str(cine_dir), "--out", str(tmp_path / "o"), "--frames", "2",
-                 "--gestures", "0"]) == 0
+                 "--gestures", "0", "--no-tags"]) == 0
     text = capsys.readouterr().out
     assert "Dice %" in text and "field error" in text
     res = json.loads((tmp_path / "o" / "tracking.json").read_text())
     assert res["n_frames"] == 2 and res["frame0_gestures"] == 0
+    assert res["field_method"] == "surfaces" and "not used" in res["field_method_note"]
