@@ -7,6 +7,8 @@ against a cine phantom's truth.
 - :mod:`~workbench.tracking.propagate`: frame 0 segmented by the engine (gestures allowed on any frame),
   each later frame started from the previous frame's result;
 - :mod:`~workbench.tracking.motion`: displacement fields from the frame-to-frame surfaces;
+- :mod:`~workbench.tracking.tags`: displacement fields from tagged stacks (harmonic phase inside the
+  tracked tongue, a divergence-penalised fit), used when the cine has them;
 - :mod:`~workbench.tracking.evaluate`: per-frame Dice / MHD and field errors against the truth;
 - :mod:`~workbench.tracking.run`: the whole run on a cine folder, written to an output folder.
 """
