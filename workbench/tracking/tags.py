@@ -128,7 +128,7 @@ def resample(data: np.ndarray, affine: np.ndarray, grid: AnalysisGrid) -> np.nda
     return np.asarray(out).reshape(grid.shape)
 
 
-def _gauss(a: np.ndarray, sigmas: Sequence[float]) -> np.ndarray:
+def _gauss(a: np.ndarray, sigmas: Sequence[float] | np.ndarray) -> np.ndarray:
     if np.iscomplexobj(a):
         return np.asarray(ndimage.gaussian_filter(a.real, sigmas, mode="constant")
                           + 1j * ndimage.gaussian_filter(a.imag, sigmas, mode="constant"))
