@@ -243,21 +243,43 @@ def acquire_image(image: np.ndarray, affine: np.ndarray, rng: np.random.Generato
     return Volume(data.astype(np.float32), aff, meta)
 
 
-def displacement_fields(truth: CineTruth, spacing: float = FIELD_MM,
-                        margin: float = 4.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Fields (F, I, J, K, 3) float32 mm relative to frame 0, grid affine (4, 4) and ``inside`` (I, J, K)
-    bool (grid points inside the frame-0 tongue); see the module docstring."""
-    from scipy.spatial import Delaunay, cKDTree
-
-    from workbench.geometry import rasterize_surface
-
-    rest = truth.nodes[0]
+def node_grid(rest: np.ndarray, spacing: float, margin: float
+              ) -> tuple[np.ndarray, tuple[int, int, int], np.ndarray]:
+    """A regular grid around nodes ``rest`` (n, 3) mm: its affine (4, 4) (isotropic ``spacing`` mm, the
+    nodes' box grown by ``margin`` mm), shape (I, J, K) and its points (I*J*K, 3) mm in C order."""
     lo = rest.min(axis=0) - margin
     shape = tuple(int(s) for s in np.ceil((rest.max(axis=0) + margin - lo) / spacing).astype(int) + 1)
     aff = np.diag([spacing, spacing, spacing, 1.0])
     aff[:3, 3] = lo
     ijk = np.stack(np.meshgrid(*[np.arange(s) for s in shape], indexing="ij"), -1).reshape(-1, 3)
-    grid = ijk * spacing + lo
+    return aff, shape, ijk * spacing + lo  # type: ignore[return-value]
+
+
+def delaunay_weights(rest: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Barycentric interpolation of node values at ``points`` (m, 3) mm in the Delaunay tetrahedra of
+    ``rest`` (n, 3) mm: ``found`` (m,) bool (inside the nodes' hull), and for the found points the
+    tetrahedra's node indices (k, 4) and weights (k, 4)."""
+    from scipy.spatial import Delaunay
+
+    tri = Delaunay(rest)
+    simplex = tri.find_simplex(points)
+    found = simplex >= 0
+    tr = tri.transform[simplex[found]]  # (k, 4, 3)
+    b = np.einsum("mij,mj->mi", tr[:, :3], points[found] - tr[:, 3])
+    weights = np.column_stack([b, 1.0 - b.sum(axis=1)])
+    return found, tri.simplices[simplex[found]], weights
+
+
+def displacement_fields(truth: CineTruth, spacing: float = FIELD_MM,
+                        margin: float = 4.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fields (F, I, J, K, 3) float32 mm relative to frame 0, grid affine (4, 4) and ``inside`` (I, J, K)
+    bool (grid points inside the frame-0 tongue); see the module docstring."""
+    from scipy.spatial import cKDTree
+
+    from workbench.geometry import rasterize_surface
+
+    rest = truth.nodes[0]
+    aff, shape, grid = node_grid(rest, spacing, margin)
     inside = rasterize_surface(rest, truth.tongue_faces, aff, shape)  # type: ignore[arg-type]
     ins = inside.reshape(-1)
     bones = {}
@@ -267,14 +289,7 @@ def displacement_fields(truth: CineTruth, spacing: float = FIELD_MM,
             bones[name] = m
     _, nn = cKDTree(rest).query(grid)
     # barycentric weights of the inside points in the Delaunay tetrahedra of the frame-0 nodes (once)
-    tri = Delaunay(rest)
-    pts = grid[ins]
-    simplex = tri.find_simplex(pts)
-    found = simplex >= 0
-    tr = tri.transform[simplex[found]]  # (m, 4, 3)
-    b = np.einsum("mij,mj->mi", tr[:, :3], pts[found] - tr[:, 3])
-    weights = np.column_stack([b, 1.0 - b.sum(axis=1)])  # (m, 4)
-    verts = tri.simplices[simplex[found]]  # (m, 4)
+    found, verts, weights = delaunay_weights(rest, grid[ins])
     lin = np.flatnonzero(ins)[found]
     fields = np.zeros((truth.n_frames, *shape, 3), dtype=np.float32)
     for f in range(1, truth.n_frames):

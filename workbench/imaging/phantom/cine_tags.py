@@ -41,6 +41,8 @@ from workbench.imaging.phantom.cine import (
     TONGUE,
     CineTruth,
     acquire_image,
+    delaunay_weights,
+    node_grid,
 )
 from workbench.imaging.volume import Volume
 
@@ -77,22 +79,11 @@ class TongueMotion:
 
     @classmethod
     def of(cls, truth: CineTruth, spacing: float, margin: float = 6.0) -> TongueMotion:
-        from scipy.spatial import Delaunay, cKDTree
+        from scipy.spatial import cKDTree
 
         rest = truth.nodes[0]
-        lo = rest.min(axis=0) - margin
-        shape = tuple(int(s) for s in np.ceil((rest.max(axis=0) + margin - lo) / spacing).astype(int) + 1)
-        aff = np.diag([spacing, spacing, spacing, 1.0])
-        aff[:3, 3] = lo
-        ijk = np.stack(np.meshgrid(*[np.arange(s) for s in shape], indexing="ij"), -1).reshape(-1, 3)
-        pts = ijk * spacing + lo
-        tri = Delaunay(rest)
-        simplex = tri.find_simplex(pts)
-        found = simplex >= 0
-        tr = tri.transform[simplex[found]]
-        b = np.einsum("mij,mj->mi", tr[:, :3], pts[found] - tr[:, 3])
-        w = np.column_stack([b, 1.0 - b.sum(axis=1)])
-        verts = tri.simplices[simplex[found]]
+        aff, shape, pts = node_grid(rest, spacing, margin)
+        found, verts, w = delaunay_weights(rest, pts)
         _, nn = cKDTree(rest).query(pts[~found])
         disp = np.zeros((truth.n_frames, pts.shape[0], 3), dtype=np.float32)
         for f in range(1, truth.n_frames):
